@@ -1,0 +1,43 @@
+"""The `wimucal` command: one entry point, one module per subcommand.
+
+Each subcommand module exposes `add_arguments(parser)` and `run(args) -> int`. Only the chosen
+module is imported, so `wimucal capture` on a lab PC never loads the web server.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("agent.sim.cli", "run the simulated turntable and WIMU base station on ptys"),
+    "capture": ("agent.capture_cli", "run one stepped test and write a run directory"),
+    "analyze": ("app.analyze", "compute calibrations from a run directory"),
+    "agent": ("agent.station_cli", "connect a station to the server and run what it asks"),
+    "serve": ("app.serve_cli", "run the web server"),
+    "demo": ("app.demo_cli", "server on embedded SQLite plus a simulated station"),
+}
+
+
+def build_parser(chosen: str | None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="wimucal", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == chosen:
+            module = importlib.import_module(module_name)
+            module.add_arguments(p)
+            p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(chosen if chosen in SUBCOMMANDS else None).parse_args(argv)
+    return int(args._run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
