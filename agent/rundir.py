@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 FORMAT = "wimucal-run/1"
-STIMULI = ("rate", "centripetal")
+# "azimuth": the validation program; each step is one move-and-pause segment, every sample kept.
+STIMULI = ("rate", "centripetal", "azimuth")
 
 
 class RunDirError(ValueError):
