@@ -1,0 +1,163 @@
+"""SQLAlchemy 2 models: stations, devices, profiles, runs, steps, calibrations, audit events.
+
+The schema itself is created only by the Alembic migrations in migrations/. Raw samples live in
+`step_samples`, apart from the per-step summary people query ("raw data are attachments, not
+measurements"). Calibrations are never updated except for the `qa_state` cache of their latest
+review event; the review events are the history.
+"""
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from typing import Any
+
+from sqlalchemy import (JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer,
+                        LargeBinary, String, Text, UniqueConstraint)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+RUN_KINDS = ("calibration", "verification", "rerun")
+RUN_STATUSES = ("queued", "running", "completed", "aborted", "error")
+RUN_FINISHED = ("completed", "aborted", "error")
+QA_STATES = ("pending", "approved", "rejected")
+
+
+def utcnow() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+class Base(DeclarativeBase):
+    type_annotation_map = {dict[str, Any]: JSON, datetime: DateTime(timezone=True)}
+
+
+class Station(Base):
+    __tablename__ = "stations"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    # Tokens are 256-bit random strings, so a plain SHA-256 cannot be brute-forced.
+    token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    revoked: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    last_seen_at: Mapped[datetime | None]
+
+
+class Device(Base):
+    __tablename__ = "devices"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    # Stored upper-case: serials are matched case-insensitively (services/devices.py).
+    serial: Mapped[str] = mapped_column(String(32), unique=True)
+    model: Mapped[str | None] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    runs: Mapped[list[Run]] = relationship(back_populates="device", order_by="Run.id")
+
+
+class Profile(Base):
+    __tablename__ = "profiles"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    program: Mapped[str] = mapped_column(String(64))
+    stimulus: Mapped[str] = mapped_column(String(16))
+    needs_radius: Mapped[bool] = mapped_column(Boolean)
+    accel_dps2: Mapped[float] = mapped_column(Float)
+    description: Mapped[str] = mapped_column(Text)
+    steps: Mapped[list[dict[str, Any]]] = mapped_column(JSON)  # nominal step table
+
+
+class Run(Base):
+    __tablename__ = "runs"
+    __table_args__ = (Index("ix_runs_device_created", "device_id", "created_at"),
+                      Index("ix_runs_station_status", "station_id", "status"))
+    id: Mapped[int] = mapped_column(primary_key=True)
+    device_id: Mapped[int] = mapped_column(ForeignKey("devices.id"))
+    station_id: Mapped[int] = mapped_column(ForeignKey("stations.id"))
+    profile_name: Mapped[str] = mapped_column(String(64))
+    profile_snapshot: Mapped[dict[str, Any]]  # the profile and step table this run executes
+    orientation: Mapped[str] = mapped_column(String(16))
+    radius_m: Mapped[float | None] = mapped_column(Float)
+    operator: Mapped[str | None] = mapped_column(String(128))
+    kind: Mapped[str] = mapped_column(String(16), default="calibration")
+    status: Mapped[str] = mapped_column(String(16), default="queued")
+    reason: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    started_at: Mapped[datetime | None]
+    finished_at: Mapped[datetime | None]
+    software_version: Mapped[str | None] = mapped_column(String(64))
+    header: Mapped[dict[str, Any] | None]  # run.json as the agent sent it
+    packets_accepted: Mapped[int | None] = mapped_column(Integer)
+    packets_rejected: Mapped[int | None] = mapped_column(Integer)
+    device: Mapped[Device] = relationship(back_populates="runs")
+    station: Mapped[Station] = relationship()
+    steps: Mapped[list[Step]] = relationship(back_populates="run", order_by="Step.index")
+    calibrations: Mapped[list[Calibration]] = relationship(
+        back_populates="run", order_by="(Calibration.channel, Calibration.version)")
+
+
+class Step(Base):
+    __tablename__ = "steps"
+    __table_args__ = (UniqueConstraint("run_id", "index", name="uq_steps_run_index"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"))
+    index: Mapped[int] = mapped_column(Integer)
+    commanded_rate_dps: Mapped[float] = mapped_column(Float)
+    n_samples: Mapped[int] = mapped_column(Integer)
+    summary: Mapped[dict[str, Any]]  # per channel: mean_lsb, std_lsb, min/max codes
+    extra: Mapped[dict[str, Any] | None]
+    content_sha256: Mapped[str] = mapped_column(String(64))  # makes re-sends comparable
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    run: Mapped[Run] = relationship(back_populates="steps")
+
+
+class StepSamples(Base):
+    """The raw samples of one step, compressed; loaded only for analysis and downloads."""
+
+    __tablename__ = "step_samples"
+    step_id: Mapped[int] = mapped_column(ForeignKey("steps.id"), primary_key=True)
+    encoding: Mapped[str] = mapped_column(String(16))  # "npz/1": services/samples.py
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+class Calibration(Base):
+    __tablename__ = "calibrations"
+    __table_args__ = (UniqueConstraint("run_id", "channel", "version",
+                                       name="uq_calibrations_run_channel_version"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), index=True)
+    channel: Mapped[str] = mapped_column(String(32))
+    version: Mapped[int] = mapped_column(Integer)
+    method: Mapped[str] = mapped_column(String(16))
+    threshold: Mapped[float | None] = mapped_column(Float)
+    algorithm_version: Mapped[str] = mapped_column(String(32))
+    unit: Mapped[str] = mapped_column(String(16))
+    sensitivity: Mapped[float | None] = mapped_column(Float)  # lsb per unit
+    sensitivity_stderr: Mapped[float | None] = mapped_column(Float)
+    zero_offset_lsb: Mapped[float | None] = mapped_column(Float)
+    zero_offset_stderr: Mapped[float | None] = mapped_column(Float)
+    nonlinearity_pct_fs: Mapped[float | None] = mapped_column(Float)
+    result: Mapped[dict[str, Any]]  # ChannelCalibration.to_dict(), the full record
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    created_by: Mapped[str] = mapped_column(String(128))
+    qa_state: Mapped[str] = mapped_column(String(16), default="pending")
+    run: Mapped[Run] = relationship(back_populates="calibrations")
+    reviews: Mapped[list[CalibrationReview]] = relationship(
+        back_populates="calibration", order_by="CalibrationReview.id")
+
+
+class CalibrationReview(Base):
+    """One QA decision; its id orders the production export (services/export.py)."""
+
+    __tablename__ = "calibration_reviews"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    calibration_id: Mapped[int] = mapped_column(ForeignKey("calibrations.id"), index=True)
+    state: Mapped[str] = mapped_column(String(16))
+    reviewer: Mapped[str] = mapped_column(String(128))
+    comment: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    calibration: Mapped[Calibration] = relationship(back_populates="reviews")
+
+
+class AuditEvent(Base):
+    __tablename__ = "audit_events"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    at: Mapped[datetime] = mapped_column(default=utcnow, index=True)
+    actor: Mapped[str] = mapped_column(String(128))
+    action: Mapped[str] = mapped_column(String(32))  # start, abort, reanalyse, review, export
+    subject: Mapped[str] = mapped_column(String(64))  # e.g. "run:12", "calibration:40"
+    detail: Mapped[dict[str, Any] | None]

@@ -1,0 +1,144 @@
+"""Calibrations: immutable, versioned per (run, channel), reviewed by QA through appended events.
+
+A re-analysis adds a version; nothing is overwritten. A calibration's `qa_state` column caches
+the state of its latest review event, updated in the same transaction as the event is added,
+so queries can filter on it; the events are the history.
+"""
+from __future__ import annotations
+
+from sqlalchemy import func, select, text
+from sqlalchemy.orm import Session
+
+from app.models import Calibration, CalibrationReview, Device, Run, utcnow
+from app.services import Conflict, Invalid, NotFound, audit, devices
+from app.services import runs as runs_service
+
+METHODS = ("robust", "slope")
+REVIEW_STATES = ("approved", "rejected")
+# Runs whose calibrations may become a unit's conversion values; a verification run checks
+# stored values and never replaces them.
+CALIBRATING_KINDS = ("calibration", "rerun")
+# The azimuth program validates a calibration by integration; it has no line to fit.
+NO_FIT_STIMULI = ("azimuth",)
+# Serialises review events on PostgreSQL so their ids commit in order (services/export.py).
+REVIEW_LOCK_KEY = 0x57494D55  # "WIMU"
+
+
+def _store(session: Session, run: Run, method: str, threshold: float | None,
+           user: str) -> list[Calibration]:
+    from app.calibration import calibrate_run  # TODO(helper-4): top-level once it lands
+    run_data = runs_service.load_run_data(session, run.id)
+    try:
+        results = calibrate_run(run_data, method=method, threshold=threshold)
+    except ValueError as exc:
+        raise Invalid(f"run {run.id} cannot be analysed: {exc}") from None
+    latest = dict(session.execute(
+        select(Calibration.channel, func.max(Calibration.version))
+        .where(Calibration.run_id == run.id).group_by(Calibration.channel)).all())
+    stored = []
+    for result in results:
+        record = result.to_dict()
+        channel = record["channel"]
+        calibration = Calibration(
+            run_id=run.id, channel=channel, version=latest.get(channel, 0) + 1, method=method,
+            threshold=threshold, algorithm_version=str(record["algorithm_version"]),
+            unit=record["unit"], sensitivity=record.get("sensitivity"),
+            sensitivity_stderr=record.get("sensitivity_stderr"),
+            zero_offset_lsb=record.get("zero_offset_lsb"),
+            zero_offset_stderr=record.get("zero_offset_stderr"),
+            nonlinearity_pct_fs=record.get("nonlinearity_pct_fs"), result=record,
+            created_by=user, qa_state="pending")
+        session.add(calibration)
+        stored.append(calibration)
+    session.flush()
+    return stored
+
+
+def analyse_finished_run(session: Session, run: Run) -> list[Calibration]:
+    """Version 1 of each channel for a run that just completed (called by finish_run).
+
+    A run the engine cannot analyse still completed: the reason says why it has no
+    calibrations, and its raw steps stay for QA to re-analyse.
+    """
+    if run.profile_snapshot["stimulus"] in NO_FIT_STIMULI:
+        return []
+    try:
+        return _store(session, run, "robust", None, "server")
+    except Invalid as exc:
+        run.reason = f"analysis failed: {exc.message}"
+        return []
+
+
+def reanalyse(session: Session, run_id: int, method: str, threshold: float | None,
+              user: str) -> list[Calibration]:
+    """A new version of every channel, computed with `method` and `threshold`."""
+    if method not in METHODS:
+        raise Invalid(f"method {method!r}: expected one of {', '.join(METHODS)}")
+    run = runs_service.get_run(session, run_id)
+    if run.status != "completed":
+        raise Conflict(f"run {run_id} is {run.status}; only a completed run is re-analysed")
+    if run.profile_snapshot["stimulus"] in NO_FIT_STIMULI:
+        raise Conflict(f"run {run_id} is an {run.profile_snapshot['stimulus']} validation run; "
+                       "it has no calibration to fit")
+    stored = _store(session, run, method, threshold, user)
+    audit.record(session, user, "reanalyse", f"run:{run_id}",
+                 {"method": method, "threshold": threshold,
+                  "calibration_ids": [c.id for c in stored]})
+    return stored
+
+
+def get_calibration(session: Session, calibration_id: int) -> Calibration:
+    calibration = session.get(Calibration, calibration_id)
+    if calibration is None:
+        raise NotFound(f"no calibration with id {calibration_id}")
+    return calibration
+
+
+def list_for_run(session: Session, run_id: int) -> list[Calibration]:
+    runs_service.get_run(session, run_id)
+    return list(session.scalars(select(Calibration).where(Calibration.run_id == run_id)
+                                .order_by(Calibration.channel, Calibration.version)))
+
+
+def review(session: Session, calibration_id: int, state: str, reviewer: str,
+           comment: str | None) -> CalibrationReview:
+    """Append a QA decision (approved or rejected) and update the cached state."""
+    if state not in REVIEW_STATES:
+        raise Invalid(f"review state {state!r}: expected one of {', '.join(REVIEW_STATES)}")
+    if not (reviewer or "").strip():
+        raise Invalid("reviewer: expected the name of the person reviewing")
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": REVIEW_LOCK_KEY})
+    calibration = get_calibration(session, calibration_id)
+    if calibration.qa_state == state:
+        raise Conflict(f"calibration {calibration_id} is already {state}")
+    event = CalibrationReview(calibration_id=calibration.id, state=state,
+                              reviewer=reviewer.strip(), comment=comment, created_at=utcnow())
+    session.add(event)
+    calibration.qa_state = state
+    session.flush()
+    audit.record(session, reviewer.strip(), "review", f"calibration:{calibration_id}",
+                 {"state": state, "comment": comment, "review_id": event.id})
+    return event
+
+
+def current_for_device(session: Session, serial: str) -> tuple[Device, list[Calibration]]:
+    """Per channel, the approved calibration of the unit's newest calibrating run.
+
+    "Newest" is by run creation time (then run id, then version): a re-run supersedes an
+    older run once its values are approved. Raises NotFound when nothing is approved.
+    """
+    device = devices.get_device(session, serial)
+    rows = session.scalars(
+        select(Calibration).join(Run, Run.id == Calibration.run_id)
+        .where(Run.device_id == device.id, Run.kind.in_(CALIBRATING_KINDS),
+               Calibration.qa_state == "approved")
+        .order_by(Calibration.channel, Run.created_at.desc(), Run.id.desc(),
+                  Calibration.version.desc()))
+    current: dict[str, Calibration] = {}
+    for calibration in rows:
+        current.setdefault(calibration.channel, calibration)
+    if not current:
+        raise NotFound(f"device {device.serial!r} has no approved calibration yet; a QA "
+                       "reviewer must approve one of its calibrations first")
+    return device, list(current.values())

@@ -1,0 +1,96 @@
+"""The production export: calibration review events in commit order, behind an opaque cursor.
+
+A record is one QA decision (approved or rejected) on one calibration, carrying that
+calibration's values (docs/export.md). Records are ordered by the review event's id; review
+events are serialised (services/calibrations.py) so ids commit in increasing order, and a
+cursor "after id N" therefore never skips or repeats a record.
+"""
+from __future__ import annotations
+
+import base64
+import binascii
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.models import Calibration, CalibrationReview, Device, Run, Station
+from app.services import Invalid, audit
+
+CURSOR_PREFIX = "review:"
+MAX_PAGE = 1000
+# Columns of a record, in CSV order (docs/export.md describes each).
+FIELDS = ("record_id", "event", "reviewed_at", "reviewer", "comment", "calibration_id",
+          "device_serial", "device_model", "channel", "unit", "version", "method", "threshold",
+          "algorithm_version", "sensitivity", "sensitivity_stderr", "zero_offset_lsb",
+          "zero_offset_stderr", "range_min", "range_max", "nonlinearity_pct_fs",
+          "asymmetry_pct", "calibrated_at", "run_id", "run_kind", "run_created_at",
+          "station", "profile", "orientation", "radius_m")
+
+
+def encode_cursor(review_id: int) -> str:
+    return base64.urlsafe_b64encode(f"{CURSOR_PREFIX}{review_id}".encode()).decode().rstrip("=")
+
+
+def decode_cursor(cursor: str | None) -> int:
+    """The review id a cursor points after; 0 for the start. Raises Invalid on a bad cursor."""
+    if not cursor:
+        return 0
+    try:
+        text = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
+        if text.startswith(CURSOR_PREFIX) and text[len(CURSOR_PREFIX):].isdigit():
+            return int(text[len(CURSOR_PREFIX):])
+    except (binascii.Error, UnicodeDecodeError, ValueError):
+        pass
+    raise Invalid(f"cursor {cursor!r}: expected a next_cursor value returned by this export, "
+                  "or no cursor to start from the beginning")
+
+
+def _record(review: CalibrationReview, calibration: Calibration, run: Run, device: Device,
+            station: Station) -> dict[str, Any]:
+    result = calibration.result
+    return {
+        "record_id": review.id, "event": review.state,
+        "reviewed_at": review.created_at.isoformat(), "reviewer": review.reviewer,
+        "comment": review.comment, "calibration_id": calibration.id,
+        "device_serial": device.serial, "device_model": device.model,
+        "channel": calibration.channel, "unit": calibration.unit,
+        "version": calibration.version, "method": calibration.method,
+        "threshold": calibration.threshold, "algorithm_version": calibration.algorithm_version,
+        "sensitivity": calibration.sensitivity,
+        "sensitivity_stderr": calibration.sensitivity_stderr,
+        "zero_offset_lsb": calibration.zero_offset_lsb,
+        "zero_offset_stderr": calibration.zero_offset_stderr,
+        "range_min": result.get("range_min"), "range_max": result.get("range_max"),
+        "nonlinearity_pct_fs": calibration.nonlinearity_pct_fs,
+        "asymmetry_pct": result.get("asymmetry_pct"),
+        "calibrated_at": calibration.created_at.isoformat(), "run_id": run.id,
+        "run_kind": run.kind, "run_created_at": run.created_at.isoformat(),
+        "station": station.name, "profile": run.profile_name,
+        "orientation": run.orientation, "radius_m": run.radius_m,
+    }
+
+
+def page(session: Session, since: str | None, limit: int,
+         actor: str = "export") -> tuple[list[dict[str, Any]], str]:
+    """Records after `since`, oldest first, and the cursor to pass next time.
+
+    With no new records the returned cursor equals the one given (or the start cursor), so a
+    puller can always store it.
+    """
+    if not 1 <= limit <= MAX_PAGE:
+        raise Invalid(f"limit {limit}: expected 1 to {MAX_PAGE}")
+    after_id = decode_cursor(since)
+    rows = session.execute(
+        select(CalibrationReview, Calibration, Run, Device, Station)
+        .join(Calibration, Calibration.id == CalibrationReview.calibration_id)
+        .join(Run, Run.id == Calibration.run_id)
+        .join(Device, Device.id == Run.device_id)
+        .join(Station, Station.id == Run.station_id)
+        .where(CalibrationReview.id > after_id)
+        .order_by(CalibrationReview.id).limit(limit)).all()
+    records = [_record(*row) for row in rows]
+    next_cursor = encode_cursor(records[-1]["record_id"] if records else after_id)
+    audit.record(session, actor, "export", "export:calibrations",
+                 {"since": since, "count": len(records), "next_cursor": next_cursor})
+    return records, next_cursor

@@ -1,0 +1,177 @@
+"""Runs and their steps: create, start, store each step idempotently, finish, reload for analysis.
+
+Status moves queued -> running -> completed | aborted | error, and a finished run stays
+finished (the first outcome wins; a repeat of the same outcome is a no-op). Steps are stored
+once per (run, index): a re-sent step with the same content is acknowledged again, a different
+payload for a stored index is refused.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, selectinload
+
+from agent.orientation import Mount, OrientationError
+from agent.rundir import Channel, RunData, StepData
+from app.models import RUN_FINISHED, RUN_KINDS, Run, Step, StepSamples, utcnow
+from app.services import Conflict, Invalid, NotFound, audit, calibrations, devices, profiles
+from app.services import samples as samples_codec
+from app.services import stations
+
+FINISH_OUTCOMES = RUN_FINISHED
+
+
+def create_run(session: Session, *, station_name: str, device_serial: str, profile_name: str,
+               orientation: str, radius_m: float | None, operator: str | None,
+               kind: str = "calibration", actor: str | None = None) -> Run:
+    """A queued run; raises Invalid/NotFound with what was expected."""
+    station = stations.get_station(session, station_name)
+    if station.revoked:
+        raise Conflict(f"station {station_name!r} is revoked and cannot run tests")
+    profile = profiles.get_profile(session, profile_name)
+    if kind not in RUN_KINDS:
+        raise Invalid(f"run kind {kind!r}: expected one of {', '.join(RUN_KINDS)}")
+    try:
+        mount = Mount.parse(orientation)
+    except OrientationError as exc:
+        raise Invalid(str(exc)) from None
+    if radius_m is not None and not (math.isfinite(radius_m) and radius_m > 0):
+        raise Invalid(f"radius_m {radius_m!r}: expected a positive number of metres")
+    device = devices.get_or_create_device(session, device_serial)
+    run = Run(device=device, station=station, profile_name=profile.name,
+              profile_snapshot=profiles.snapshot(profile, radius_m), orientation=str(mount),
+              radius_m=radius_m, operator=operator, kind=kind, status="queued")
+    session.add(run)
+    session.flush()
+    audit.record(session, actor or operator or station.name, "start", f"run:{run.id}",
+                 {"station": station.name, "device_serial": device.serial,
+                  "profile": profile.name, "kind": kind})
+    return run
+
+
+def get_run(session: Session, run_id: int) -> Run:
+    run = session.get(Run, run_id)
+    if run is None:
+        raise NotFound(f"no run with id {run_id}")
+    return run
+
+
+def list_runs(session: Session, *, status: str | None, station_name: str | None,
+              device_serial: str | None, limit: int, offset: int) -> list[Run]:
+    statement = select(Run).options(selectinload(Run.device), selectinload(Run.station))
+    if status:
+        statement = statement.where(Run.status == status)
+    if station_name:
+        statement = statement.where(Run.station_id == stations.get_station(session,
+                                                                            station_name).id)
+    if device_serial:
+        statement = statement.where(
+            Run.device_id == devices.get_device(session, device_serial).id)
+    return list(session.scalars(statement.order_by(Run.id.desc()).limit(limit).offset(offset)))
+
+
+def mark_started(session: Session, run_id: int, header: dict[str, Any]) -> Run:
+    """The agent began the run: keep its run.json header (software version, packet counts)."""
+    run = get_run(session, run_id)
+    if run.status in RUN_FINISHED:
+        raise Conflict(f"run {run_id} is already {run.status}; it cannot start again")
+    channels = header.get("channels") if isinstance(header, dict) else None
+    if not isinstance(channels, list) or not all(
+            isinstance(c, dict) and {"name", "kind", "unit"} <= c.keys() for c in channels):
+        raise Invalid("run header: expected 'channels', a list of {name, kind, unit}")
+    if header.get("stimulus") != run.profile_snapshot["stimulus"]:
+        raise Invalid(f"run header: stimulus {header.get('stimulus')!r}; run {run_id}'s "
+                      f"profile {run.profile_name!r} applies {run.profile_snapshot['stimulus']!r}")
+    run.header = header
+    run.software_version = str(header.get("software_version") or "") or None
+    if header.get("device_model") and not run.device.model:
+        run.device.model = str(header["device_model"])
+    if run.status == "queued":
+        run.status, run.started_at = "running", utcnow()
+    return run
+
+
+def _channel_names(run: Run) -> list[str] | None:
+    return [c["name"] for c in run.header["channels"]] if run.header else None
+
+
+def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps: float,
+               t_s, table_rate_dps, codes, extra: dict | None = None) -> bool:
+    """Store one step; True if new, False if this exact step was already stored."""
+    run = get_run(session, run_id)
+    if not isinstance(index, int) or index < 0:
+        raise Invalid(f"step index {index!r}: expected an integer >= 0")
+    if not math.isfinite(commanded_rate_dps):
+        raise Invalid(f"step {index}: commanded_rate_dps must be a finite number")
+    names = _channel_names(run)
+    data = samples_codec.validate(t_s, table_rate_dps, codes, len(names) if names else None)
+    digest = samples_codec.content_sha256(commanded_rate_dps, data)
+    existing = session.scalar(select(Step).where(Step.run_id == run_id, Step.index == index))
+    if existing is not None:
+        if existing.content_sha256 != digest:
+            raise Conflict(f"run {run_id} step {index} is already stored with different "
+                           "samples; a step is stored once and never replaced")
+        return False
+    if run.status == "completed":
+        raise Conflict(f"run {run_id} is completed and analysed; it takes no new steps")
+    step = Step(run_id=run_id, index=index, commanded_rate_dps=float(commanded_rate_dps),
+                n_samples=len(data.t_s), summary=samples_codec.summarise(names or [], data),
+                extra=extra, content_sha256=digest)
+    session.add(step)
+    session.flush()
+    session.add(StepSamples(step_id=step.id, encoding=samples_codec.ENCODING,
+                            data=samples_codec.encode(data)))
+    session.flush()
+    return True
+
+
+def _packet_counts(header: dict | None) -> tuple[int | None, int | None]:
+    counts = (header or {}).get("packet_counts") or {}
+    rejected = counts.get("rejected")
+    if isinstance(rejected, dict):
+        rejected = sum(int(v) for v in rejected.values())
+    accepted = counts.get("accepted")
+    return (int(accepted) if accepted is not None else None,
+            int(rejected) if rejected is not None else None)
+
+
+def finish_run(session: Session, run_id: int, outcome: str, reason: str | None,
+               header: dict | None = None) -> Run:
+    """Close the run; for "completed" analyse it and store version 1 of each channel."""
+    if outcome not in FINISH_OUTCOMES:
+        raise Invalid(f"run outcome {outcome!r}: expected one of {', '.join(FINISH_OUTCOMES)}")
+    run = get_run(session, run_id)
+    if run.status in RUN_FINISHED:
+        if run.status == outcome:
+            return run
+        raise Conflict(f"run {run_id} already finished as {run.status}; cannot mark it {outcome}")
+    if header is not None:
+        run.header = header
+    run.packets_accepted, run.packets_rejected = _packet_counts(run.header)
+    run.status, run.reason, run.finished_at = outcome, reason, utcnow()
+    if outcome == "completed":
+        calibrations.analyse_finished_run(session, run)
+    return run
+
+
+def load_run_data(session: Session, run_id: int) -> RunData:
+    """The stored run as the calibration engine's input, raw samples decoded."""
+    run = get_run(session, run_id)
+    if not run.header:
+        raise Conflict(f"run {run_id} has no header: the agent never started it")
+    rows = session.execute(
+        select(Step, StepSamples).join(StepSamples, StepSamples.step_id == Step.id)
+        .where(Step.run_id == run_id).order_by(Step.index)).all()
+    steps = []
+    for step, attachment in rows:
+        data = samples_codec.decode(attachment.encoding, attachment.data)
+        steps.append(StepData(index=step.index, commanded_rate_dps=step.commanded_rate_dps,
+                              t_s=data.t_s, table_rate_dps=data.table_rate_dps,
+                              codes=data.codes.astype("int64")))
+    header = {**run.header, "steps": [
+        {"index": s.index, "commanded_rate_dps": s.commanded_rate_dps} for s, _ in rows]}
+    channels = [Channel(c["name"], c["kind"], c["unit"]) for c in header["channels"]]
+    return RunData(path=Path(f"run-{run_id}"), header=header, channels=channels, steps=steps)

@@ -1,0 +1,88 @@
+"""The raw samples of one step as a compressed attachment, and the step's summary.
+
+Encoding "npz/1": numpy's compressed .npz (zip + deflate) of three arrays, `t_s` (float64),
+`table_rate_dps` (float64) and `codes` (int32, samples x channels). Any language with a zip and
+.npy reader can decode it; numpy loads it without pickle.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.services import Invalid
+
+ENCODING = "npz/1"
+INT32 = np.iinfo(np.int32)
+
+
+@dataclass(frozen=True)
+class Samples:
+    t_s: np.ndarray             # float64, seconds
+    table_rate_dps: np.ndarray  # float64
+    codes: np.ndarray           # int32, shape (samples, channels)
+
+
+def validate(t_s, table_rate_dps, codes, n_channels: int | None) -> Samples:
+    """Arrays from the wire, checked: equal lengths, integer codes, finite times and rates."""
+    try:
+        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        rate = np.asarray(table_rate_dps, dtype=np.float64).reshape(-1)
+        raw = np.asarray(codes)
+    except (TypeError, ValueError) as exc:
+        raise Invalid(f"step samples: expected numeric arrays ({exc})") from None
+    if raw.ndim != 2 or (raw.size and not np.issubdtype(raw.dtype, np.number)):
+        raise Invalid(f"step codes: expected a list of rows of integer codes, got shape "
+                      f"{raw.shape}")
+    if not (len(t) == len(rate) == raw.shape[0]):
+        raise Invalid(f"step samples: t_s ({len(t)}), table_rate_dps ({len(rate)}) and codes "
+                      f"({raw.shape[0]} rows) must have one entry per sample")
+    if n_channels is not None and raw.size and raw.shape[1] != n_channels:
+        raise Invalid(f"step codes: {raw.shape[1]} columns; the run header names "
+                      f"{n_channels} channels")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(rate))):
+        raise Invalid("step samples: t_s and table_rate_dps must be finite numbers")
+    if raw.size and (not np.array_equal(raw, np.rint(raw)) or raw.min() < INT32.min
+                     or raw.max() > INT32.max):
+        raise Invalid("step codes: expected integer codes within the int32 range")
+    return Samples(t, rate, raw.astype(np.int32).reshape(raw.shape[0], -1))
+
+
+def content_sha256(commanded_rate_dps: float, samples: Samples) -> str:
+    """Identity of a step's payload, so a re-sent step can be told from a different one."""
+    digest = hashlib.sha256(np.float64(commanded_rate_dps).tobytes())
+    for array in (samples.t_s, samples.table_rate_dps, samples.codes):
+        digest.update(str(array.shape).encode())
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()
+
+
+def encode(samples: Samples) -> bytes:
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, t_s=samples.t_s, table_rate_dps=samples.table_rate_dps,
+                        codes=samples.codes)
+    return buffer.getvalue()
+
+
+def decode(encoding: str, data: bytes) -> Samples:
+    if encoding != ENCODING:
+        raise ValueError(f"step samples encoded as {encoding!r}; this server reads {ENCODING!r}")
+    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+        return Samples(npz["t_s"], npz["table_rate_dps"], npz["codes"])
+
+
+def summarise(channel_names: list[str], samples: Samples) -> dict:
+    """Per channel: mean and standard deviation of the codes, and their extremes."""
+    codes = samples.codes.astype(np.float64)
+    per_channel = {}
+    for i, name in enumerate(channel_names[:codes.shape[1]] if codes.size else []):
+        column = codes[:, i]
+        per_channel[name] = {"mean_lsb": float(column.mean()),
+                             "std_lsb": float(column.std(ddof=1)) if len(column) > 1 else None,
+                             "min_lsb": int(column.min()), "max_lsb": int(column.max())}
+    rate = samples.table_rate_dps
+    return {"duration_s": float(samples.t_s[-1] - samples.t_s[0]) if len(rate) else 0.0,
+            "table_rate_mean_dps": float(rate.mean()) if len(rate) else None,
+            "channels": per_channel}

@@ -1,0 +1,49 @@
+"""The server's one settings class: every setting has a name, a safe default and help text.
+
+Values come from WIMUCAL_* environment variables (e.g. WIMUCAL_DATABASE_URL); `wimucal serve`
+flags override them. Tests build `Settings(...)` explicitly instead of touching the environment.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+# A placeholder that is fine on a developer's laptop and refused in production.
+DEVELOPMENT_SECRET = "change-this-development-secret"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="WIMUCAL_", extra="ignore")
+
+    environment: Literal["development", "production"] = Field(
+        "development", description="'production' refuses the development secret key.")
+    host: str = Field("127.0.0.1", description="Address the web server listens on; "
+                      "0.0.0.0 to accept other machines (the lab PCs' agents).")
+    port: int = Field(8000, ge=1, le=65535, description="TCP port of the web server.")
+    data_dir: Path = Field(Path("data"), description="Directory for the embedded SQLite "
+                           "database and other server files; created when missing.")
+    database_url: str = Field("", description="SQLAlchemy URL: empty for SQLite in data_dir "
+                              "(wimucal.db), or postgresql+psycopg://user@host:5432/db.")
+    migrate_on_start: bool = Field(True, description="Run Alembic migrations to head on "
+                                   "start; when false the server refuses an out-of-date "
+                                   "database with a message saying how to upgrade it.")
+    secret_key: str = Field(DEVELOPMENT_SECRET, description="Signs browser sessions (the "
+                            "login issue); must be set to a random value in production.")
+    session_max_age_s: int = Field(8 * 3600, gt=0, description="Lifetime of a browser "
+                                   "session in seconds (the login issue).")
+
+    @model_validator(mode="after")
+    def _derive_and_check(self) -> "Settings":
+        if not self.database_url:
+            self.database_url = f"sqlite:///{(self.data_dir / 'wimucal.db').as_posix()}"
+        if self.environment == "production" and self.secret_key == DEVELOPMENT_SECRET:
+            raise ValueError("WIMUCAL_SECRET_KEY must be set to a random value in production, "
+                             "e.g. `python -c 'import secrets; print(secrets.token_urlsafe())'`")
+        return self
+
+    @property
+    def is_sqlite(self) -> bool:
+        return self.database_url.startswith("sqlite")
