@@ -1,8 +1,8 @@
 """The agent <-> server wire messages (docs/agent-protocol.md), shared by both ends.
 
 Every message is one JSON text frame with a `type` field. `parse_agent_message` and
-`parse_server_message` refuse anything oversized, malformed or of the wrong protocol version
-with a `ProtocolError` whose message says what was expected.
+`parse_server_message` refuse anything oversized or malformed with a `ProtocolError` whose
+message says what was expected; the server checks the hello's `protocol_version`.
 
 A step's samples travel as base64 of little-endian arrays (`Samples`): float64 times and table
 rates, and the codes in row-major (sample, channel) order as int16 when they fit (every WIMU

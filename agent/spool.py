@@ -1,0 +1,118 @@
+"""The agent's store-and-forward spool: every message that needs an ack, on disk before sending.
+
+One file per message, `SEQ.json` in send order, written to a temporary name, fsynced and
+renamed (then the directory fsynced), so a crash or power cut leaves either the whole message
+or none of it. A file is deleted only when the server acknowledges its message, never
+because an upload failed. After a restart the spool reloads what it holds, in order.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import threading
+from pathlib import Path
+
+from agent.protocol import (AckSubject, PendingRun, ProtocolError, Reliable, RunFinished,
+                            RunStarted, StepMessage, ack_subject, parse_agent_message)
+
+log = logging.getLogger(__name__)
+
+Key = tuple[int, AckSubject]  # (run_id, "started" | step index | "finished")
+
+
+def _fsync_dir(directory: Path) -> None:
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class Spool:
+    """Unacknowledged reliable messages, durable and ordered; safe to use from any thread."""
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        # seq -> (key, JSON text); insertion order is seq order (seqs only grow, reload sorts).
+        self._entries: dict[int, tuple[Key, str]] = {}
+        self._seq_of: dict[Key, int] = {}
+        self._next_seq = 0
+        self._load()
+
+    def _path(self, seq: int) -> Path:
+        return self.directory / f"{seq:012d}.json"
+
+    def _load(self) -> None:
+        for tmp in self.directory.glob("*.tmp"):
+            tmp.unlink()  # a write that never reached its rename: the message was never sent
+        for path in sorted(self.directory.glob("*.json")):
+            seq = int(path.stem)
+            text = path.read_text(encoding="utf-8")
+            try:
+                message = parse_agent_message(text)
+                if not isinstance(message, (RunStarted, StepMessage, RunFinished)):
+                    raise ProtocolError(f"a {message.type!r} message is never spooled")
+            except ProtocolError as exc:
+                # Kept aside, not deleted: a human decides what an unreadable record was.
+                path.rename(path.with_suffix(".corrupt"))
+                log.error("spool file %s is unreadable (%s); moved aside as .corrupt", path, exc)
+                continue
+            key = (message.run_id, ack_subject(message))
+            self._entries[seq] = (key, text)
+            self._seq_of[key] = seq
+            self._next_seq = max(self._next_seq, seq + 1)
+
+    def put(self, message: Reliable) -> int:
+        """Write `message` durably and return its sequence number; replaces one of equal key."""
+        key = (message.run_id, ack_subject(message))
+        text = message.to_json()
+        with self._lock:
+            seq = self._seq_of.get(key)
+            if seq is None:
+                seq = self._next_seq
+                self._next_seq += 1
+            path = self._path(seq)
+            tmp = path.with_suffix(".tmp")
+            with open(tmp, "w", encoding="utf-8") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+            _fsync_dir(self.directory)
+            self._entries[seq] = (key, text)
+            self._seq_of[key] = seq
+        return seq
+
+    def ack(self, run_id: int, subject: AckSubject) -> bool:
+        """Delete the message the server acknowledged; False if it was not (or no longer) held."""
+        with self._lock:
+            seq = self._seq_of.pop((run_id, subject), None)
+            if seq is None:
+                return False
+            del self._entries[seq]
+            self._path(seq).unlink(missing_ok=True)
+        return True
+
+    def after(self, seq: int) -> list[tuple[int, str]]:
+        """(seq, JSON text) of every held message with a sequence number above `seq`, in order."""
+        with self._lock:
+            return [(s, text) for s, (_, text) in self._entries.items() if s > seq]
+
+    def pending_runs(self) -> list[PendingRun]:
+        """What is held, per run, for the hello."""
+        runs: dict[int, dict] = {}
+        with self._lock:
+            keys = [key for key, _ in self._entries.values()]
+        for run_id, subject in keys:
+            run = runs.setdefault(run_id, {"run_id": run_id, "step_indices": []})
+            if subject in ("started", "finished"):
+                run[subject] = True
+            else:
+                run["step_indices"].append(subject)
+        return [PendingRun(**run) for run in runs.values()]
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._entries)
