@@ -1,0 +1,281 @@
+"""Driver for the Newmark NSC-1S turntable controller, an IMS MicroLYNX, in its ASCII dialect.
+
+The exchange, as in the MicroLYNX manual: a command line ends with CR; in full duplex
+(ECHO = 0) the controller echoes it, prints any reply lines, then the prompt `>`, or `?` when
+the command failed. The failure's code is read with `PRINT ERROR` and persists until
+`ERROR = 0`. ESC aborts motion and programs and is answered `#` and a prompt. A running test
+program prints status lines at any time (docs/turntable-status.md); they are queued for
+`read_status` even when they arrive in the middle of a command's reply.
+
+One caller (the capture) uses a driver at a time; it is not thread-safe.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from collections import deque
+
+import serial
+
+from agent.devices.interfaces import DeviceError, DeviceUnplugged, TableStatus, TestState
+
+log = logging.getLogger(__name__)
+
+BAUD_RATE = 9600
+ESC = b"\x1b"
+LABEL_PATTERN = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,7}")  # program labels: 1-8 characters
+_READ_SLICE_S = 0.05  # a blocking read never hides a deadline by more than this
+
+ERROR_GROUPS = {
+    2: "I/O", 3: "clock", 4: "syntax", 5: "variable", 6: "motion", 7: "encoder",
+    8: "memory", 9: "range",
+}
+ERROR_MEANINGS = {
+    4013: "unacceptable command",
+    5001: "illegal variable",
+    6001: "plus limit switch",
+    6002: "minus limit switch",
+    6003: "motion refused: e-stop input active",
+    7001: "stall detected",
+    8001: "program label not found",
+    8002: "a program is already running",
+    9001: "value out of range",
+}
+
+
+def error_meaning(code: int) -> str:
+    """The code's meaning, or at least its group (codes are grouped by thousands)."""
+    if code in ERROR_MEANINGS:
+        return ERROR_MEANINGS[code]
+    return f"{ERROR_GROUPS.get(code // 1000, 'unknown')} error"
+
+
+def parse_status(line: str) -> tuple[TableStatus, float] | None:
+    """`ST rate accel step estop state cmd_rate pos` -> (status, position_deg); None if malformed."""
+    fields = line.split()
+    if len(fields) != 8 or fields[0] != "ST" or fields[2] not in "01" or fields[4] not in "01":
+        return None
+    try:
+        rate_dps, step, cmd_dps, pos_deg = (
+            float(fields[1]), int(fields[3]), float(fields[6]), float(fields[7])
+        )
+        state = TestState(fields[5])
+    except ValueError:
+        return None
+    if step < 0 or not all(math.isfinite(v) for v in (rate_dps, cmd_dps, pos_deg)):
+        return None
+    status = TableStatus(
+        rate_dps=rate_dps,
+        accelerating=fields[2] == "1",
+        step_index=step,
+        estop=fields[4] == "1",
+        state=state,
+        commanded_rate_dps=cmd_dps,
+    )
+    return status, pos_deg
+
+
+class MicroLynx:
+    """TurntableController for the MicroLYNX dialect; `url` is anything serial_for_url opens."""
+
+    def __init__(self, url: str, *, answer_timeout_s: float = 2.0) -> None:
+        self.url = url
+        self.answer_timeout_s = answer_timeout_s
+        self.malformed_lines = 0           # garbled or unexpected lines seen and skipped
+        self.position_deg: float | None = None  # table position from the last status returned
+        self._port: serial.SerialBase | None = None
+        self._rx = bytearray()
+        self._statuses: deque[tuple[TableStatus, float]] = deque()
+
+    # -- TurntableController --------------------------------------------------------------
+
+    def open(self) -> str:
+        """ESC (abort what a previous session left running), ECHO = 0, then VER and SER."""
+        try:
+            self._port = serial.serial_for_url(self.url, baudrate=BAUD_RATE, timeout=_READ_SLICE_S)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise DeviceError(f"cannot open turntable controller port {self.url!r}: {exc}") from exc
+        self._escape()
+        self.command("ECHO = 0")  # full duplex: echo and prompts, whatever was saved
+        self._statuses.clear()
+        return f"VER = {self.print_value('VER')} SER = {self.print_value('SER')}"
+
+    def start_program(self, name: str) -> None:
+        if not LABEL_PATTERN.fullmatch(name):
+            raise DeviceError(f"expected a program label of 1-8 letters/digits, got {name!r}")
+        self.command(f"EXEC {name}")
+
+    def read_status(self, timeout_s: float) -> TableStatus | None:
+        deadline_s = time.monotonic() + timeout_s
+        while not self._statuses:
+            token = self._next_token(deadline_s)
+            if token is None:
+                return None
+            if token[0] == "line":
+                self._absorb(token[1])
+        status, self.position_deg = self._statuses.popleft()
+        return status
+
+    def stop(self) -> None:
+        if self._port is None:
+            return
+        try:
+            self._escape()
+            self.command("SSTP 1")
+        except DeviceError as exc:
+            log.warning("turntable stop incomplete: %s", exc)
+
+    def close(self) -> None:
+        port, self._port = self._port, None
+        if port is not None:
+            try:
+                port.close()
+            except Exception as exc:  # noqa: BLE001 - close() never raises, by contract
+                log.warning("closing turntable port %s: %s", self.url, exc)
+
+    # -- the dialect ----------------------------------------------------------------------
+
+    def command(self, line: str, timeout_s: float | None = None) -> list[str]:
+        """Send one command line; return its reply lines (echo and blank lines removed).
+
+        Raises DeviceError with the controller's error code when it answers `?`, after
+        clearing the code with `ERROR = 0`.
+        """
+        reply, prompt = self._exchange(line, timeout_s)
+        if prompt == "?":
+            code_lines, _ = self._exchange("PRINT ERROR", timeout_s)
+            self._exchange("ERROR = 0", timeout_s)
+            try:
+                code = int(code_lines[0])
+                meaning = f"error {code} ({error_meaning(code)})"
+            except (IndexError, ValueError):
+                meaning = f"an error whose code read back as {code_lines!r}"
+            raise DeviceError(f"controller refused {line!r}: {meaning}")
+        return reply
+
+    def print_value(self, name: str) -> str:
+        """`PRINT name`: the value line (flags read TRUE/FALSE)."""
+        reply = self.command(f"PRINT {name}")
+        if len(reply) != 1:
+            raise DeviceError(f"expected one value line for 'PRINT {name}', got {reply!r}")
+        return reply[0]
+
+    def upload_program(self, name: str, steps: list[tuple[float, float]]) -> None:
+        """Enter a rate step program by PGM/END: `SLEW rate_dps` + `DELAY ms` per step.
+
+        Each DELAY is the dwell after the table has arrived and settled (ms resolution).
+        """
+        if not LABEL_PATTERN.fullmatch(name):
+            raise ValueError(f"expected a program label of 1-8 letters/digits, got {name!r}")
+        if not steps:
+            raise ValueError("expected at least one (rate_dps, dwell_s) step")
+        lines = ["PGM 1000", f"LBL {name}"]
+        for index, step in enumerate(steps):
+            rate_dps, dwell_s = step
+            if not (math.isfinite(rate_dps) and math.isfinite(dwell_s) and dwell_s >= 0):
+                raise ValueError(
+                    f"step {index}: expected (rate_dps, dwell_s) with finite values and "
+                    f"dwell_s >= 0, got {step!r}"
+                )
+            lines += [f"SLEW {rate_dps:.10g}", f"DELAY {round(dwell_s * 1000)}"]
+        try:
+            for line in lines + ["END"]:
+                self.command(line)
+        finally:
+            self.command("PGM")  # leave program mode, whatever happened
+
+    # -- framing --------------------------------------------------------------------------
+
+    def _escape(self) -> None:
+        """ESC, then wait for its `#` and prompt (none comes in ECHO = 2: that is fine)."""
+        self._write(ESC)
+        deadline_s = time.monotonic() + min(self.answer_timeout_s, 0.5)
+        while (token := self._next_token(deadline_s)) is not None:
+            if token[0] == "prompt":
+                return
+            self._absorb(token[1])
+
+    def _exchange(self, line: str, timeout_s: float | None) -> tuple[list[str], str]:
+        timeout_s = self.answer_timeout_s if timeout_s is None else timeout_s
+        # Stale prompts left over must not be taken for this command's answer.
+        self._rx += self._read(wait=False)
+        while (token := self._next_token(0.0)) is not None:
+            if token[0] == "line":
+                self._absorb(token[1])
+        self._write(line.encode("ascii") + b"\r")
+        deadline_s = time.monotonic() + timeout_s
+        echo = " ".join(line.split()).upper()
+        echo_seen = False
+        reply: list[str] = []
+        while (token := self._next_token(deadline_s)) is not None:
+            kind, text = token
+            if kind == "prompt":
+                return reply, text
+            if not text:
+                continue
+            if text.startswith("ST "):
+                self._take_status(text)
+            elif not echo_seen and " ".join(text.split()).upper() == echo:
+                echo_seen = True
+            elif "\ufffd" in text:
+                self.malformed_lines += 1  # line noise inside a reply
+            else:
+                reply.append(text)
+        raise DeviceError(
+            f"controller did not answer {line!r} within {timeout_s:.1f} s "
+            f"(expected its echo, any reply lines and a '>' or '?' prompt)"
+        )
+
+    def _absorb(self, text: str) -> None:
+        """A line outside any reply: a status line, ESC's `#`, or something malformed."""
+        if text.startswith("ST "):
+            self._take_status(text)
+        elif text not in ("", "#"):
+            self.malformed_lines += 1
+
+    def _take_status(self, text: str) -> None:
+        """Queue a status line; count it as malformed if it does not parse."""
+        parsed = parse_status(text)
+        if parsed is None:
+            self.malformed_lines += 1
+        else:
+            self._statuses.append(parsed)
+
+    def _next_token(self, deadline_s: float) -> tuple[str, str] | None:
+        """("prompt", ">"|"?") or ("line", text) from the port, or None at the deadline."""
+        while True:
+            if self._rx[:1] in (b">", b"?"):
+                prompt = chr(self._rx[0])
+                del self._rx[0]
+                return "prompt", prompt
+            newline = self._rx.find(b"\n")
+            if newline >= 0:
+                raw = bytes(self._rx[:newline])
+                del self._rx[: newline + 1]
+                return "line", raw.decode("ascii", errors="replace").strip()
+            if time.monotonic() >= deadline_s:
+                return None
+            self._rx += self._read(wait=True)
+
+    def _read(self, wait: bool) -> bytes:
+        """What the port holds; with wait, block up to _READ_SLICE_S for at least a byte."""
+        port = self._require_port()
+        try:
+            waiting = port.in_waiting
+            return port.read(waiting or 1) if waiting or wait else b""
+        except (serial.SerialException, OSError) as exc:
+            raise DeviceUnplugged(f"turntable controller port {self.url} went away: {exc}") from exc
+
+    def _write(self, data: bytes) -> None:
+        port = self._require_port()
+        try:
+            port.write(data)
+        except (serial.SerialException, OSError) as exc:
+            raise DeviceUnplugged(f"turntable controller port {self.url} went away: {exc}") from exc
+
+    def _require_port(self) -> serial.SerialBase:
+        if self._port is None:
+            raise DeviceError(f"turntable controller port {self.url} is not open: call open() first")
+        return self._port

@@ -1,0 +1,292 @@
+"""The controller's test programs: step tables in the MicroLYNX dialect, and their runner.
+
+A program is `LBL name`, optionally `VM = rate` (the speed of MOVA moves), then one step per
+motion line followed by its dwell: `SLEW rate` or `MOVA angle`, then `DELAY ms`, closed by
+`END`. That is the text `LIST` prints and `PGM`/`END` entry accepts. The runner executes each
+step the way the lab's stored programs do on the real NSC-1S: command the motion, wait until
+it has arrived, wait SETTLE seconds for the transient to die down, then dwell for the DELAY,
+printing status lines (docs/turntable-status.md) on every change and every status period.
+
+Values are in the controller's user units (MUNIT); the stored programs assume the default
+MUNIT, which makes them degrees and deg/s.
+"""
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+from agent.devices.interfaces import TestState
+from agent.sim.clock import SimClock
+from agent.sim.motion import TableMotion
+
+STANDARD_GRAVITY_MPS2 = 9.80665
+NAME_PATTERN = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,7}")  # labels: up to 8 characters
+
+# User variables the stored programs declare (VAR), with their power-up values.
+STORED_VARIABLES: dict[str, float] = {
+    "RADIUS": 0.1,  # acctst: mounting radius of the accelerometer, metres
+    "GMAX": 2.5,    # acctst: top centripetal acceleration, g (ADXL345 at +-2 g saturates)
+}
+
+
+class ProgramError(ValueError):
+    """A program line or variable is not what the dialect expects; the message says why."""
+
+
+@dataclass(frozen=True)
+class Step:
+    command: str     # "SLEW": value is a rate (units/s); "MOVA": value is a position (units)
+    value: float
+    dwell_s: float   # the DELAY after arrival and settling
+
+
+@dataclass(frozen=True)
+class Program:
+    name: str
+    steps: tuple[Step, ...]
+    move_rate: float | None = None  # VM for MOVA steps; None keeps the controller's VM
+
+    def listing(self) -> list[str]:
+        lines = [f"LBL {self.name}"]
+        if self.move_rate is not None:
+            lines.append(f"  VM = {self.move_rate:g}")
+        for step in self.steps:
+            lines.append(f"  {step.command} {step.value:g}")
+            lines.append(f"  DELAY {round(step.dwell_s * 1000)}")
+        lines.append("END")
+        return lines
+
+
+ProgramSource = Callable[[Mapping[str, float]], Program]
+
+
+def _rate_program(name: str, rates_dps: list[float], dwell_s: float, zero_dwell_s: float) -> Program:
+    """A rate staircase framed by zero-rate dwells (noise and Allan-variance data)."""
+    steps = [Step("SLEW", 0.0, zero_dwell_s)]
+    steps += [Step("SLEW", float(rate), dwell_s) for rate in rates_dps]
+    steps.append(Step("SLEW", 0.0, zero_dwell_s))
+    return Program(name, tuple(steps))
+
+
+def gyrtst2p(variables: Mapping[str, float]) -> Program:
+    """The paper's gyro test: -2500..+2500 deg/s in 50 steps of 100 deg/s (0 is the frame)."""
+    rates_dps = [rate for rate in range(-2500, 2501, 100) if rate != 0]
+    return _rate_program("gyrtst2p", rates_dps, dwell_s=3.0, zero_dwell_s=10.0)
+
+
+def gyrfine(variables: Mapping[str, float]) -> Program:
+    """Fine gyro profile for the +-440 deg/s outputs: -500..+500 deg/s in 41 steps of 25."""
+    return _rate_program("gyrfine", list(range(-500, 501, 25)), dwell_s=3.0, zero_dwell_s=10.0)
+
+
+def acctst(variables: Mapping[str, float]) -> Program:
+    """Centripetal staircase at RADIUS metres: 20 steps equally spaced in g, up to GMAX g."""
+    radius_m, gmax_g = variables["RADIUS"], variables["GMAX"]
+    if not (radius_m > 0 and gmax_g > 0):
+        raise ProgramError(f"acctst needs RADIUS > 0 m and GMAX > 0 g, got {radius_m}, {gmax_g}")
+    n_steps = 20
+    rates_dps = [
+        math.degrees(math.sqrt(k / n_steps * gmax_g * STANDARD_GRAVITY_MPS2 / radius_m))
+        for k in range(1, n_steps + 1)
+    ]
+    return _rate_program("acctst", rates_dps, dwell_s=3.0, zero_dwell_s=10.0)
+
+
+def azimuth(variables: Mapping[str, float]) -> Program:
+    """The paper's Table III validation: stops at 0, 180, 0, 360, 180, 0 degrees, 2 s each."""
+    stops_deg = (0.0, 180.0, 0.0, 360.0, 180.0, 0.0)
+    return Program("azimuth", tuple(Step("MOVA", a, 2.0) for a in stops_deg), move_rate=90.0)
+
+
+def quick(variables: Mapping[str, float]) -> Program:
+    """A short profile for demos and tests."""
+    return _rate_program("quick", [-300, -200, -100, 100, 200, 300], dwell_s=1.0, zero_dwell_s=2.0)
+
+
+STORED_PROGRAMS: dict[str, ProgramSource] = {
+    "gyrtst2p": gyrtst2p,
+    "gyrfine": gyrfine,
+    "acctst": acctst,
+    "azimuth": azimuth,
+    "quick": quick,
+}
+
+
+def _number(text: str, line: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ProgramError(f"expected a number in {line!r}, got {text!r}") from None
+    if not math.isfinite(value):
+        raise ProgramError(f"expected a finite number in {line!r}, got {text!r}")
+    return value
+
+
+class ProgramBuilder:
+    """Collects program lines typed in PGM mode; `add` returns the Program at END."""
+
+    def __init__(self) -> None:
+        self._name: str | None = None
+        self._steps: list[Step] = []
+        self._move_rate: float | None = None
+
+    def add(self, line: str) -> Program | None:
+        text = line.split("'", 1)[0].strip()
+        if not text:
+            return None
+        keyword, _, rest = text.partition(" ")
+        keyword, rest = keyword.upper(), rest.strip()
+        if keyword.startswith("VM") and "=" in text:
+            self._move_rate = _number(text.split("=", 1)[1].strip(), line)
+        elif keyword == "LBL":
+            if self._name is not None or not NAME_PATTERN.fullmatch(rest):
+                raise ProgramError(f"expected one 'LBL name' (1-8 letters/digits), got {line!r}")
+            self._name = rest
+        elif self._name is None:
+            raise ProgramError(f"a program starts with 'LBL name', got {line!r}")
+        elif keyword in ("SLEW", "MOVA"):
+            self._steps.append(Step(keyword, _number(rest, line), 0.0))
+        elif keyword == "DELAY":
+            delay_ms = _number(rest, line)
+            if not self._steps or delay_ms < 0:
+                raise ProgramError(f"DELAY needs a preceding SLEW/MOVA and ms >= 0: {line!r}")
+            last = self._steps[-1]
+            self._steps[-1] = Step(last.command, last.value, last.dwell_s + delay_ms / 1000.0)
+        elif keyword == "END":
+            if not self._steps:
+                raise ProgramError(f"program {self._name} has no SLEW or MOVA step")
+            return Program(self._name, tuple(self._steps), self._move_rate)
+        else:
+            raise ProgramError(
+                f"expected LBL, VM =, SLEW, MOVA, DELAY or END in a test program, got {line!r}"
+            )
+        return None
+
+
+def format_status(
+    rate: float, accelerating: bool, step: int, estop: bool, state: TestState,
+    commanded_rate: float, position: float,
+) -> str:
+    """One status line: `ST rate accel step estop state cmd_rate pos` (docs/turntable-status.md)."""
+    def number(value: float) -> str:
+        return f"{round(value, 3) + 0.0:.3f}"  # + 0.0 turns a rounded -0.0 into 0.0
+
+    return (
+        f"ST {number(rate)} {int(accelerating)} {step} {int(estop)} {state.value} "
+        f"{number(commanded_rate)} {number(position)}"
+    )
+
+
+class ProgramRunner:
+    """Runs one Program on the table; the controller polls it and it emits status lines."""
+
+    def __init__(
+        self,
+        program: Program,
+        motion: TableMotion,
+        clock: SimClock,
+        *,
+        deg_per_unit: float,
+        pos_offset_deg: float,
+        move_rate: float,
+        settle_s: float,
+        status_period_s: float,
+        emit: Callable[[str], None],
+    ) -> None:
+        self.program = program
+        self._motion = motion
+        self._clock = clock
+        self._deg_per_unit = deg_per_unit
+        self._pos_offset_deg = pos_offset_deg
+        self._move_rate = program.move_rate if program.move_rate is not None else move_rate
+        self._settle_s = settle_s
+        self._status_period_s = status_period_s
+        self._emit_line = emit
+        self.finished = False
+        self._step = -1
+        self._commanded = 0.0
+        self._step_end_s = 0.0
+        self._stopping = False
+        self._accel_reported = False
+        self._next_status_s = 0.0
+
+    def poll(self, now_s: float) -> float:
+        """Advance to now_s, printing what happened; return when it next needs a poll."""
+        while not self.finished:
+            if self._stopping:
+                if now_s < self._motion.arrival_s():
+                    return self._motion.arrival_s()
+                self._emit(now_s, TestState.DONE)
+                self.finished = True
+            elif self._step < 0 or now_s >= self._step_end_s:
+                if self._step >= 0:
+                    self._emit(now_s, TestState.STEP_END)
+                if self._step + 1 < len(self.program.steps):
+                    self._begin_step(self._step + 1, now_s)
+                else:
+                    self._finish(now_s)
+            else:
+                if (
+                    self._motion.is_accelerating(now_s) != self._accel_reported
+                    or now_s >= self._next_status_s
+                ):
+                    self._emit(now_s, TestState.RUN)
+                arrival_s = self._motion.arrival_s()
+                wake_s = min(self._next_status_s, self._step_end_s)
+                return min(wake_s, arrival_s) if now_s < arrival_s else wake_s
+        return math.inf
+
+    def abort(self, now_s: float) -> None:
+        """ESC or SSTP 1: the controller has stopped the table; report ABORT and end."""
+        self._end(now_s, TestState.ABORT)
+
+    def estop(self, now_s: float) -> None:
+        """The e-stop input was pressed: the table is braking; report ESTOP and end."""
+        self._end(now_s, TestState.ESTOP)
+
+    def _end(self, now_s: float, state: TestState) -> None:
+        if not self.finished:
+            self._emit(now_s, state)
+            self.finished = True
+
+    def _begin_step(self, index: int, now_s: float) -> None:
+        step = self.program.steps[index]
+        self._step = index
+        if step.command == "SLEW":
+            self._commanded = step.value
+            self._motion.command_rate(step.value * self._deg_per_unit)
+        else:
+            # A position step holds the table still at the stop for its dwell.
+            self._commanded = 0.0
+            self._motion.command_position(
+                step.value * self._deg_per_unit - self._pos_offset_deg,
+                self._move_rate * self._deg_per_unit,
+            )
+        self._step_end_s = self._motion.arrival_s() + self._settle_s + step.dwell_s
+        self._emit(now_s, TestState.RUN)
+
+    def _finish(self, now_s: float) -> None:
+        if self._commanded != 0.0:
+            self._motion.stop()
+            self._commanded = 0.0
+        self._stopping = True
+
+    def _emit(self, now_s: float, state: TestState) -> None:
+        # The line reports the table as it is when printed, after any command just issued.
+        now_s = max(now_s, self._clock.now_s())
+        motion_state = self._motion.state_at(now_s)
+        self._accel_reported = self._motion.is_accelerating(now_s)
+        self._next_status_s = now_s + self._status_period_s
+        self._emit_line(
+            format_status(
+                rate=motion_state.rate_dps / self._deg_per_unit,
+                accelerating=self._accel_reported,
+                step=max(self._step, 0),
+                estop=state is TestState.ESTOP,
+                state=state,
+                commanded_rate=self._commanded,
+                position=(motion_state.angle_deg + self._pos_offset_deg) / self._deg_per_unit,
+            )
+        )
