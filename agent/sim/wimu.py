@@ -58,6 +58,7 @@ class ChannelTruth:
     noise_density_per_rthz: float      # white noise, channel unit per sqrt(Hz)
     bias_walk_lsb_per_rts: float       # bias random walk, lsb per sqrt(second)
     temp_coeff_lsb_per_degC: float     # offset drift from REFERENCE_TEMP_DEGC
+    adc_noise_lsb: float               # ADC transition noise per sample (0 for digital parts)
     rail_min_code: int                 # output saturates here (ADC 0, ADXL345 -512, ...)
     rail_max_code: int
     overflow_code: int | None = None   # if set, out-of-rail reads this code instead of clipping
@@ -165,10 +166,10 @@ def _draw_truth(rng: np.random.Generator, seed: int, serial: str | None) -> Unit
             cubic_lsb_per_unit3=_cubic(rng, sens, full_scale=2.0, sd_fraction=0.002),
             noise_density_per_rthz=noise, bias_walk_lsb_per_rts=0.02,
             temp_coeff_lsb_per_degC=rng.normal(0.0, 0.3 if axis == "z" else 0.1),
-            rail_min_code=acc_lo, rail_max_code=acc_hi)
+            adc_noise_lsb=0.0, rail_min_code=acc_lo, rail_max_code=acc_hi)
     # Both outputs of one gyro share its zero-rate error (in deg/s); the 4.5X stage then
-    # amplifies it. Table II: 4.5X offsets 2169..2379 lsb, i.e. about +-16 deg/s.
-    zero_rate_dps = rng.normal(0.0, 16.0, size=3)
+    # amplifies it. Table II: 4.5X offsets 2169..2379 lsb, i.e. within about +-45 deg/s.
+    zero_rate_dps = np.clip(rng.normal(0.0, 14.0, size=3), -45.0, 45.0)
     for axis, zro in zip("xyz", zero_rate_dps):
         # Table II: four of six axes within 3 % of 3.719 lsb/(deg/s), two at about 47 %.
         ratio = rng.uniform(0.46, 0.49) if rng.random() < 1 / 3 else rng.normal(1.0, 0.015)
@@ -183,7 +184,9 @@ def _draw_truth(rng: np.random.Generator, seed: int, serial: str | None) -> Unit
                 # Not public for the IDG-650/ISZ-650: assumed 0.01 deg/s/sqrt(Hz).
                 noise_density_per_rthz=0.01, bias_walk_lsb_per_rts=walk,
                 temp_coeff_lsb_per_degC=rng.normal(0.0, tempco_sd),
-                rail_min_code=0, rail_max_code=ADC_FULL_SCALE_CODES - 1)
+                # A 12-bit microcontroller ADC's transition noise is about half an lsb; it
+                # also dithers the quiet plain output, so step means are not stuck on a code.
+                adc_noise_lsb=0.5, rail_min_code=0, rail_max_code=ADC_FULL_SCALE_CODES - 1)
     mag_lo, mag_hi = wimu_packet.CODE_RANGES["mag_x"]
     for axis in "xyz":
         sens = HMC5843_LSB_PER_GAUSS * rng.normal(1.0, 0.03)
@@ -192,14 +195,14 @@ def _draw_truth(rng: np.random.Generator, seed: int, serial: str | None) -> Unit
             sensitivity_lsb_per_unit=sens,
             cubic_lsb_per_unit3=_cubic(rng, sens, full_scale=1.0, sd_fraction=0.001),
             noise_density_per_rthz=0.5e-3, bias_walk_lsb_per_rts=0.0,
-            temp_coeff_lsb_per_degC=0.0, rail_min_code=mag_lo, rail_max_code=mag_hi,
+            temp_coeff_lsb_per_degC=0.0, adc_noise_lsb=0.0, rail_min_code=mag_lo, rail_max_code=mag_hi,
             overflow_code=HMC5843_OVERFLOW_CODE)
     temp_sens = wimu_packet.TEMP_SENSITIVITY_LSB_PER_DEGC * rng.normal(1.0, 0.01)
     channels["temp"] = ChannelTruth(
         offset_lsb=wimu_packet.TEMP_ZERO_DEGC_CODE + rng.normal(0.0, 1.0) * temp_sens,
         sensitivity_lsb_per_unit=temp_sens, cubic_lsb_per_unit3=0.0,
         noise_density_per_rthz=0.005, bias_walk_lsb_per_rts=0.0, temp_coeff_lsb_per_degC=0.0,
-        rail_min_code=0, rail_max_code=ADC_FULL_SCALE_CODES - 1)
+        adc_noise_lsb=0.5, rail_min_code=0, rail_max_code=ADC_FULL_SCALE_CODES - 1)
     return UnitTruth(
         serial=serial if serial is not None else f"SIM{seed:06d}",
         unit_id=int(rng.integers(1, 0xFFFF)),
@@ -237,6 +240,7 @@ class _ChannelArrays:
         self.noise_density = column("noise_density_per_rthz")
         self.bias_walk_lsb_per_rts = column("bias_walk_lsb_per_rts")
         self.temp_coeff = column("temp_coeff_lsb_per_degC")
+        self.adc_noise_lsb = column("adc_noise_lsb")
         self.rail_min = column("rail_min_code")
         self.rail_max = column("rail_max_code")
         self.overflows = np.array([ch.overflow_code is not None for ch in channels])
@@ -265,9 +269,11 @@ class SensorModel:
         self.truth = truth
         self.sample_rate_hz = float(sample_rate_hz)
         self._params = _ChannelArrays([truth.channels[name] for name in CHANNEL_NAMES])
-        # White noise over the Nyquist band (the ADXL345's bandwidth is ODR/2 by design).
-        self.noise_lsb = (self._params.noise_density * np.sqrt(self.sample_rate_hz / 2.0)
-                          * np.abs(self._params.sensitivity))
+        # White noise over the Nyquist band (the ADXL345's bandwidth is ODR/2 by design),
+        # plus the ADC's own: the per-sample std of each channel, before rounding.
+        sensor_noise_lsb = (self._params.noise_density * np.sqrt(self.sample_rate_hz / 2.0)
+                            * np.abs(self._params.sensitivity))
+        self.noise_lsb = np.hypot(sensor_noise_lsb, self._params.adc_noise_lsb)
         noise_seed, walk_seed = np.random.SeedSequence(seed).spawn(2)
         self._noise_rng = np.random.default_rng(noise_seed)
         self._walk_rng = np.random.default_rng(walk_seed)
