@@ -56,7 +56,6 @@ class Profile(Base):
     program: Mapped[str] = mapped_column(String(64))
     stimulus: Mapped[str] = mapped_column(String(16))
     needs_radius: Mapped[bool] = mapped_column(Boolean)
-    accel_dps2: Mapped[float] = mapped_column(Float)
     description: Mapped[str] = mapped_column(Text)
     steps: Mapped[list[dict[str, Any]]] = mapped_column(JSON)  # nominal step table
 
@@ -88,6 +87,14 @@ class Run(Base):
     steps: Mapped[list[Step]] = relationship(back_populates="run", order_by="Step.index")
     calibrations: Mapped[list[Calibration]] = relationship(
         back_populates="run", order_by="(Calibration.channel, Calibration.version)")
+
+    @property
+    def device_serial(self) -> str:
+        return self.device.serial
+
+    @property
+    def station_name(self) -> str:
+        return self.station.name
 
 
 class Step(Base):
@@ -126,6 +133,9 @@ class Calibration(Base):
     threshold: Mapped[float | None] = mapped_column(Float)
     algorithm_version: Mapped[str] = mapped_column(String(32))
     unit: Mapped[str] = mapped_column(String(16))
+    # "aligned": the sensing axis was on the stimulus, so these are conversion values;
+    # "cross-axis": a perpendicular axis, whose slope is cross-axis sensitivity.
+    role: Mapped[str] = mapped_column(String(16))
     sensitivity: Mapped[float | None] = mapped_column(Float)  # lsb per unit
     sensitivity_stderr: Mapped[float | None] = mapped_column(Float)
     zero_offset_lsb: Mapped[float | None] = mapped_column(Float)

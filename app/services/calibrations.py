@@ -9,6 +9,7 @@ from __future__ import annotations
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
+from app.calibration.engine import calibrate_run
 from app.models import Calibration, CalibrationReview, Device, Run, utcnow
 from app.services import Conflict, Invalid, NotFound, audit, devices
 from app.services import runs as runs_service
@@ -26,7 +27,6 @@ REVIEW_LOCK_KEY = 0x57494D55  # "WIMU"
 
 def _store(session: Session, run: Run, method: str, threshold: float | None,
            user: str) -> list[Calibration]:
-    from app.calibration import calibrate_run  # TODO(helper-4): top-level once it lands
     run_data = runs_service.load_run_data(session, run.id)
     try:
         results = calibrate_run(run_data, method=method, threshold=threshold)
@@ -42,7 +42,7 @@ def _store(session: Session, run: Run, method: str, threshold: float | None,
         calibration = Calibration(
             run_id=run.id, channel=channel, version=latest.get(channel, 0) + 1, method=method,
             threshold=threshold, algorithm_version=str(record["algorithm_version"]),
-            unit=record["unit"], sensitivity=record.get("sensitivity"),
+            unit=record["unit"], role=record["role"], sensitivity=record.get("sensitivity"),
             sensitivity_stderr=record.get("sensitivity_stderr"),
             zero_offset_lsb=record.get("zero_offset_lsb"),
             zero_offset_stderr=record.get("zero_offset_stderr"),
@@ -123,7 +123,7 @@ def review(session: Session, calibration_id: int, state: str, reviewer: str,
 
 
 def current_for_device(session: Session, serial: str) -> tuple[Device, list[Calibration]]:
-    """Per channel, the approved calibration of the unit's newest calibrating run.
+    """Per channel, the approved aligned-axis calibration of the unit's newest calibrating run.
 
     "Newest" is by run creation time (then run id, then version): a re-run supersedes an
     older run once its values are approved. Raises NotFound when nothing is approved.
@@ -132,7 +132,7 @@ def current_for_device(session: Session, serial: str) -> tuple[Device, list[Cali
     rows = session.scalars(
         select(Calibration).join(Run, Run.id == Calibration.run_id)
         .where(Run.device_id == device.id, Run.kind.in_(CALIBRATING_KINDS),
-               Calibration.qa_state == "approved")
+               Calibration.role == "aligned", Calibration.qa_state == "approved")
         .order_by(Calibration.channel, Run.created_at.desc(), Run.id.desc(),
                   Calibration.version.desc()))
     current: dict[str, Calibration] = {}

@@ -21,7 +21,7 @@ CURSOR_PREFIX = "review:"
 MAX_PAGE = 1000
 # Columns of a record, in CSV order (docs/export.md describes each).
 FIELDS = ("record_id", "event", "reviewed_at", "reviewer", "comment", "calibration_id",
-          "device_serial", "device_model", "channel", "unit", "version", "method", "threshold",
+          "device_serial", "device_model", "channel", "unit", "role", "version", "method", "threshold",
           "algorithm_version", "sensitivity", "sensitivity_stderr", "zero_offset_lsb",
           "zero_offset_stderr", "range_min", "range_max", "nonlinearity_pct_fs",
           "asymmetry_pct", "calibrated_at", "run_id", "run_kind", "run_created_at",
@@ -55,6 +55,7 @@ def _record(review: CalibrationReview, calibration: Calibration, run: Run, devic
         "comment": review.comment, "calibration_id": calibration.id,
         "device_serial": device.serial, "device_model": device.model,
         "channel": calibration.channel, "unit": calibration.unit,
+        "role": calibration.role,
         "version": calibration.version, "method": calibration.method,
         "threshold": calibration.threshold, "algorithm_version": calibration.algorithm_version,
         "sensitivity": calibration.sensitivity,

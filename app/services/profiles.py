@@ -13,10 +13,9 @@ from app.services import Invalid, NotFound
 
 
 def _row_values(profile: AgentProfile) -> dict:
-    return {"program": profile.program, "stimulus": profile.stimulus,
-            "needs_radius": profile.needs_radius, "accel_dps2": profile.accel_dps2,
-            "description": profile.description,
-            "steps": [asdict(step) for step in profile.nominal_steps]}
+    values = profile.as_dict()
+    return {key: values[key] for key in ("program", "stimulus", "needs_radius",
+                                         "description", "steps")}
 
 
 def sync_profiles(session: Session) -> None:
@@ -55,9 +54,12 @@ def snapshot(profile: Profile, radius_m: float | None) -> dict:
             raise Invalid(f"profile {profile.name!r} applies a centripetal stimulus: "
                           "radius_m (metres from the rotation axis, > 0) is required")
         # The centripetal step table is a function of the radius (agent/profiles.py).
-        steps = [asdict(s) for s in PROFILES[profile.name].steps(radius_m)]
+        try:
+            steps = [asdict(s) for s in PROFILES[profile.name].steps(radius_m)]
+        except ValueError as exc:
+            raise Invalid(str(exc)) from None
     else:
         steps = profile.steps
     return {"name": profile.name, "program": profile.program, "stimulus": profile.stimulus,
-            "needs_radius": profile.needs_radius, "accel_dps2": profile.accel_dps2,
+            "needs_radius": profile.needs_radius, "radius_m": radius_m,
             "description": profile.description, "steps": steps}

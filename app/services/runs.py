@@ -175,3 +175,17 @@ def load_run_data(session: Session, run_id: int) -> RunData:
         {"index": s.index, "commanded_rate_dps": s.commanded_rate_dps} for s, _ in rows]}
     channels = [Channel(c["name"], c["kind"], c["unit"]) for c in header["channels"]]
     return RunData(path=Path(f"run-{run_id}"), header=header, channels=channels, steps=steps)
+
+
+def step_samples(session: Session, run_id: int,
+                 index: int) -> tuple[Step, samples_codec.Samples, list[str]]:
+    """One step's decoded raw samples and the channel names of its columns."""
+    run = get_run(session, run_id)
+    row = session.execute(
+        select(Step, StepSamples).join(StepSamples, StepSamples.step_id == Step.id)
+        .where(Step.run_id == run_id, Step.index == index)).first()
+    if row is None:
+        raise NotFound(f"run {run_id} has no step {index}")
+    step, attachment = row
+    return step, samples_codec.decode(attachment.encoding, attachment.data), \
+        _channel_names(run) or []

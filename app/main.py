@@ -1,0 +1,63 @@
+"""Builds the FastAPI app from Settings: database (migrated), station hub, routers, errors."""
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+
+from app.db import make_engine, make_session_factory, prepare_database
+from app.routes.api import api_router
+from app.services import ServiceError, profiles
+from app.settings import Settings
+
+try:  # TEMPORARY until helper-6's agent link lands; removed before the issue closes
+    from app.routes import agent_ws
+    from app.services.station_hub import StationHub
+except ImportError:
+    agent_ws = StationHub = None
+
+OPENAPI_TAGS = [
+    {"name": "devices", "description": "WIMUs by serial number, their history and current "
+     "approved conversion values."},
+    {"name": "runs", "description": "Runs on a station: start, abort, status, steps, raw "
+     "samples."},
+    {"name": "calibrations", "description": "Immutable, versioned calibrations and QA review."},
+    {"name": "export", "description": "The production database's pull, with a cursor."},
+    {"name": "profiles", "description": "Test profiles (stored turntable programs)."},
+    {"name": "stations", "description": "Turntable stations and whether they are online."},
+]
+
+
+async def _service_error(_request: Request, exc: ServiceError) -> JSONResponse:
+    return JSONResponse(status_code=exc.status, content={"detail": exc.message})
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The app; raises app.db.DatabaseNotReady when the database cannot be used."""
+    settings = settings or Settings()
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    engine = make_engine(settings.database_url)
+    prepare_database(engine, settings.database_url, migrate=settings.migrate_on_start)
+    session_factory = make_session_factory(engine)
+    with session_factory() as session:
+        profiles.sync_profiles(session)
+        session.commit()
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI):
+        yield
+        engine.dispose()
+
+    app = FastAPI(title="wimucal", version="1", openapi_tags=OPENAPI_TAGS, lifespan=lifespan,
+                  description="Turntable calibration of wireless IMUs: runs, calibrations, "
+                  "QA review and the production export.")
+    app.state.settings = settings
+    app.state.engine = engine
+    app.state.session_factory = session_factory
+    app.state.hub = StationHub(session_factory) if StationHub else None
+    app.add_exception_handler(ServiceError, _service_error)
+    app.include_router(api_router)
+    if agent_ws is not None:
+        app.include_router(agent_ws.router)
+    return app
