@@ -10,7 +10,7 @@ Pure numpy, no I/O except loading and saving the truth JSON. Three pieces:
 
 Transfer of channel c with input x (its sensing-axis stimulus, in the channel's unit):
     code = round(offset + sensitivity*x + cubic*x^3 + temp_coeff*(T - 25 degC)
-                 + bias_walk + white_noise), then clipped to the rails
+                 + bias_walk + white_noise + adc_noise), then clipped to the rails
 (or replaced by `overflow_code` outside them: the HMC5843 reads -4096 on overflow).
 The triad inputs are x = M @ stimulus with M the triad's misalignment/cross-axis matrix
 (unit diagonal: scale lives in the sensitivity); the gyros add G @ specific_force.
@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from agent.devices import wimu_packet
-from agent.devices.interfaces import CHANNEL_NAMES, CHANNELS
+from agent.devices.interfaces import CHANNEL_NAMES
 from agent.orientation import Mount
 
 STANDARD_GRAVITY_M_S2 = 9.80665

@@ -136,7 +136,7 @@ def test_ack_token_must_be_a_byte():
         tinyos.encode_ack(256)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(st.lists(st.binary(min_size=2, max_size=80), max_size=10))
 def test_round_trip_of_arbitrary_bodies(bodies):
     stream = b"".join(tinyos.encode_frame(b) for b in bodies)
@@ -145,7 +145,7 @@ def test_round_trip_of_arbitrary_bodies(bodies):
     assert deframer.drops == {}
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(st.lists(st.tuples(st.binary(max_size=40).map(lambda g: g.replace(b"\x7e", b"")),
                           st.binary(min_size=2, max_size=60)), max_size=8))
 def test_frames_survive_garbage_between_them(items):
@@ -160,7 +160,7 @@ def test_frames_survive_garbage_between_them(items):
     assert tinyos.Deframer().feed(stream) == expected
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True)
 @given(st.binary(max_size=400), st.lists(st.integers(0, 400), max_size=6))
 def test_chunking_never_changes_the_result(stream, cuts):
     whole = tinyos.Deframer()

@@ -107,7 +107,7 @@ _wire_codes = st.tuples(*(
     for name in CHANNEL_NAMES))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(st.integers(0, 0xFFFF), st.integers(0, 0xFFFF), _wire_codes)
 def test_round_trip_of_any_wire_codes(unit_id, seq, codes):
     sample = wimu_packet.decode_payload(wimu_packet.encode_payload(unit_id, seq, list(codes)))
