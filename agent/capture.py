@@ -1,14 +1,18 @@
 """The step capture: the paper's Data Gathering tool as a state machine.
 
 Starts the controller's stored program, follows its status lines and files the WIMU's samples
-into one step file per step (agent.rundir). A sample is kept only when it is at least
-`settle_s` of WIMU time away from any change of the table's motion: after the controller says
-the ramp is over, and before its step-end. Time is the WIMU's own (sequence number / sample
-rate, unwrapped), never wall time: the simulator's time scale makes wall time meaningless,
-and the WIMU's clock is the one the samples were taken by.
+into one step file per step (agent.rundir). Every step is a window of WIMU time: it opens
+`settle_s` after the controller says the ramp is over and closes `settle_s` before the
+controller's step-end. Time is the WIMU's own (sequence number / sample rate, unwrapped),
+never wall time: the simulator's time scale makes wall time meaningless, and the WIMU's clock
+is the one the samples were taken by.
 
-The trailing `settle_s` is dropped too because the controller's step-end reaches us late (a
-50-character status line takes 50 ms at 9600 baud) and the next ramp starts right after it.
+Samples reach us in bursts (USB frames, the simulator's chunks), so "now" in WIMU time is not
+the newest sample seen: `_DeviceClock.now_s()` extrapolates the freshest burst at the rate
+the WIMU clock has been running against the wall clock. The trailing `settle_s` is dropped
+because the step-end reaches us late (a 50-character status line takes 50 ms at 9600 baud)
+and the next ramp starts right after it. A step is written once samples up to its window's
+end have arrived.
 
 The azimuth validation records every sample, no settle filter, one step per move-and-pause
 segment, so the integral of the rate through all segments is the angle travelled.
@@ -18,7 +22,9 @@ The capture opens and closes no port: its caller owns the devices.
 """
 from __future__ import annotations
 
+import collections
 import importlib.metadata
+import math
 import queue
 import threading
 import time
@@ -34,13 +40,19 @@ from agent.devices.interfaces import (CHANNELS, BaseStationReader, DeviceError, 
                                       PacketCounts, TableStatus, TestState, TurntableController,
                                       WimuSample)
 from agent.orientation import Mount
-from agent.profiles import Profile, get_profile
+from agent.profiles import RADIUS_VARIABLE, Profile, check_radius, get_profile
 from agent.rundir import RunDirWriter
 
-OUTCOMES = ("completed", "aborted", "error")
 _SEQUENCE_MODULO = 65536
 # How long one wait for a status line lasts: bounds how late abort() and silence are seen.
 _POLL_S = 0.05
+# After the program's DONE, how long (wall) the last step may wait for its samples to arrive.
+_FINAL_SAMPLES_WAIT_S = 1.0
+# Bursts the device clock remembers; the freshest of them sets "now".
+_RECENT_BURSTS = 8
+# Wall span over which the WIMU clock's rate against the wall clock is measured before it is
+# used to extrapolate (shorter spans are dominated by burst jitter).
+_MIN_RATE_SPAN_WALL_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -61,7 +73,7 @@ class CapturedStep:
     index: int
     commanded_rate_dps: float
     t_s: np.ndarray             # WIMU time since the run's first sample
-    table_rate_dps: np.ndarray  # the rate the controller reported when the sample arrived
+    table_rate_dps: np.ndarray  # the rate the controller last reported when the sample came
     codes: np.ndarray           # int32, (samples, channels) in CHANNELS order
     file: Path
 
@@ -76,7 +88,7 @@ class CaptureResult:
 
 
 class _RunEnded(Exception):
-    """Internal: the run is over for `reason` (outcome "aborted" or "error")."""
+    """Internal: the run is over, as `outcome` ("aborted" or "error"), for `reason`."""
 
     def __init__(self, outcome: str, reason: str) -> None:
         super().__init__(reason)
@@ -101,39 +113,62 @@ def validate_request(request: CaptureRequest) -> tuple[Profile, Mount]:
     mount = Mount.parse(request.orientation)
     if not request.device_serial.strip():
         raise ValueError("device_serial is empty: expected the serial number on the unit")
-    if not request.settle_s >= 0:
-        raise ValueError(f"settle_s must be >= 0 seconds, got {request.settle_s!r}")
+    if not (math.isfinite(request.settle_s) and request.settle_s >= 0):
+        raise ValueError(f"settle_s must be a number of seconds >= 0, got {request.settle_s!r}")
     if profile.needs_radius:
-        profile.steps(request.radius_m)  # raises with the expected form
+        check_radius(profile.name, request.radius_m)
     return profile, mount
 
 
 class _DeviceClock:
-    """WIMU time in seconds from its 16-bit packet counter, unwrapped."""
+    """WIMU time from its 16-bit packet counter (unwrapped), and an estimate of WIMU "now"."""
 
     def __init__(self, sample_rate_hz: float) -> None:
         self.sample_rate_hz = sample_rate_hz
         self.first_sequence: int | None = None
+        self.latest_s = 0.0
         self._last_raw = 0
         self._unwrapped = 0
+        self._first_burst: tuple[float, float] | None = None  # (wall_s, device_s)
+        self._recent: collections.deque[tuple[float, float]] = collections.deque(
+            maxlen=_RECENT_BURSTS)
 
-    def seconds(self, sequences: np.ndarray) -> np.ndarray:
-        """Seconds since the first sample ever seen, for consecutive batches of sequences."""
+    def seconds(self, sequences: np.ndarray, wall_s: float) -> np.ndarray:
+        """Seconds since the run's first sample for one burst of sequences, arrived at wall_s."""
         if self.first_sequence is None:
             self.first_sequence = self._last_raw = int(sequences[0])
         steps = np.diff(np.concatenate(([self._last_raw], sequences))) % _SEQUENCE_MODULO
         unwrapped = self._unwrapped + np.cumsum(steps)
         self._last_raw, self._unwrapped = int(sequences[-1]), int(unwrapped[-1])
-        return unwrapped / self.sample_rate_hz
+        t_s = unwrapped / self.sample_rate_hz
+        self.latest_s = float(t_s[-1])
+        if self._first_burst is None:
+            self._first_burst = (wall_s, self.latest_s)
+        self._recent.append((wall_s, self.latest_s))
+        return t_s
+
+    def now_s(self, wall_s: float) -> float:
+        """WIMU time at wall_s: the freshest burst, advanced at the measured clock rate."""
+        if self._first_burst is None:
+            return 0.0
+        first_wall_s, first_device_s = self._first_burst
+        last_wall_s, last_device_s = self._recent[-1]
+        if last_wall_s - first_wall_s < _MIN_RATE_SPAN_WALL_S:
+            return self.latest_s
+        rate = (last_device_s - first_device_s) / (last_wall_s - first_wall_s)
+        return max(device_s + rate * (wall_s - burst_wall_s)
+                   for burst_wall_s, device_s in self._recent)
 
 
 class _SamplePump(threading.Thread):
-    """Reads the base station on its own thread so neither stream waits for the other."""
+    """Reads the base station on its own thread, so neither stream waits for the other."""
 
     def __init__(self, base_station: BaseStationReader) -> None:
         super().__init__(name="capture-samples", daemon=True)
         self.base_station = base_station
-        self.batches: queue.SimpleQueue[list[WimuSample] | DeviceError] = queue.SimpleQueue()
+        # (arrival wall_s, samples) bursts, or the DeviceError that ended the stream.
+        self.bursts: queue.SimpleQueue[tuple[float, list[WimuSample]] | DeviceError] = (
+            queue.SimpleQueue())
         self._stopping = threading.Event()
 
     def run(self) -> None:
@@ -141,36 +176,45 @@ class _SamplePump(threading.Thread):
             try:
                 samples = self.base_station.read_samples(_POLL_S)
             except DeviceError as exc:
-                self.batches.put(exc)
+                self.bursts.put(exc)
                 return
             if samples:
-                self.batches.put(samples)
+                self.bursts.put((time.monotonic(), samples))
 
     def stop(self) -> None:
         self._stopping.set()
         self.join()
 
 
-class _OpenStep:
-    """Samples of the step the controller is in, before its step-end closes it."""
+class _StepWindow:
+    """One step's samples: those with keep_from_s <= t < keep_until_s in WIMU time."""
 
-    def __init__(self, index: int, commanded_rate_dps: float) -> None:
+    def __init__(self, index: int, commanded_rate_dps: float, keep_from_s: float | None) -> None:
         self.index = index
         self.commanded_rate_dps = commanded_rate_dps
-        self.keep_from_s: float | None = None   # WIMU time from which samples count
-        self.t_s: list[np.ndarray] = []
-        self.rate_dps: list[np.ndarray] = []
-        self.codes: list[np.ndarray] = []
+        self.keep_from_s = keep_from_s            # None until the ramp is over
+        self.keep_until_s = math.inf              # set at the step's end
+        self.last_running_s = -math.inf           # WIMU time of its latest RUN status
+        self._t_s: list[np.ndarray] = []
+        self._rate_dps: list[np.ndarray] = []
+        self._codes: list[np.ndarray] = []
 
-    def add(self, t_s: np.ndarray, rate_dps: float, codes: np.ndarray) -> None:
-        self.t_s.append(t_s)
-        self.rate_dps.append(np.full(len(t_s), rate_dps))
-        self.codes.append(codes)
+    def take(self, t_s: np.ndarray, rate_dps: float, codes: np.ndarray) -> None:
+        if self.keep_from_s is None:
+            return
+        keep = (t_s >= self.keep_from_s) & (t_s < self.keep_until_s)
+        if keep.any():
+            self._t_s.append(t_s[keep])
+            self._rate_dps.append(np.full(int(keep.sum()), rate_dps))
+            self._codes.append(codes[keep])
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if not self.t_s:
+        if not self._t_s:
             return np.empty(0), np.empty(0), np.empty((0, len(CHANNELS)), dtype=np.int32)
-        return np.concatenate(self.t_s), np.concatenate(self.rate_dps), np.concatenate(self.codes)
+        t_s = np.concatenate(self._t_s)
+        keep = t_s < self.keep_until_s  # samples taken before the end was known
+        return (t_s[keep], np.concatenate(self._rate_dps)[keep],
+                np.concatenate(self._codes)[keep])
 
 
 class Capture:
@@ -181,7 +225,10 @@ class Capture:
                  on_status: Callable[[dict], None] | None = None,
                  on_step: Callable[[CapturedStep], None] | None = None,
                  status_interval_s: float = 0.15, status_timeout_s: float = 2.0) -> None:
-        """`status_timeout_s` (wall): a controller silent this long ends the run as an error."""
+        """`status_timeout_s` (wall): a controller silent this long ends the run as an error.
+
+        The caller opens both devices (turntable.open()) and closes them after run().
+        """
         self.profile, self.mount = validate_request(request)
         if not sample_rate_hz > 0:
             raise ValueError(f"sample_rate_hz must be > 0, got {sample_rate_hz!r}")
@@ -197,7 +244,8 @@ class Capture:
         self.status_interval_s = status_interval_s
         self.status_timeout_s = status_timeout_s
         self.run_id = request.run_id or uuid.uuid4().hex
-        self.steps_total = len(self.profile.steps(request.radius_m))
+        self.planned_steps = self.profile.steps(request.radius_m)
+        self._continuous = self.profile.stimulus == "azimuth"
         self._abort_reason: str | None = None
         self._abort_lock = threading.Lock()
         self._aborted = threading.Event()
@@ -213,28 +261,29 @@ class Capture:
 
     def run(self) -> CaptureResult:
         self._started_wall_s = time.monotonic()
-        self._counts_at_start = PacketCounts(self.base_station.counts.accepted,
-                                             dict(self.base_station.counts.rejected))
+        counts = self.base_station.counts
+        self._counts_at_start = PacketCounts(counts.accepted, dict(counts.rejected))
         self._clock = _DeviceClock(self.sample_rate_hz)
-        self._latest_t_s = 0.0
         self._status: TableStatus | None = None
-        self._open: _OpenStep | None = None
-        self._pending_segment: _OpenStep | None = None
+        self._open: _StepWindow | None = None
+        self._closing: list[_StepWindow] = []
         self._steps_written = 0
         self._unit_id: int | None = None
-        self._last_report_wall_s = float("-inf")
+        self._last_report_wall_s = -math.inf
         self._writer = RunDirWriter(self.run_dir, self._header())
         pump = _SamplePump(self.base_station)
         outcome, reason = "error", "capture failed"
         try:
             pump.start()
             outcome, reason = self._follow_program(pump)
+            self._finish_closing_steps(pump)
         except _RunEnded as ended:
             outcome, reason = ended.outcome, ended.reason
         finally:
             # Teardown always runs: the table first (safety), then the sample thread.
             self.turntable.stop()
             pump.stop()
+            self._write_ready_steps(every=True)
             counts = self._run_counts()
             self._writer.update(outcome=outcome, reason=reason, finished_at=_utc_now(),
                                 unit_id=self._unit_id, first_sequence=self._clock.first_sequence,
@@ -259,7 +308,7 @@ class Capture:
             "aligned_sign": sign,
             "profile": self.profile.name,
             "program": self.profile.program,
-            "steps_total": self.steps_total,
+            "steps_total": len(self.planned_steps),
             "settle_s": self.request.settle_s,
             "station": self.request.station,
             "operator": self.request.operator,
@@ -274,111 +323,134 @@ class Capture:
     def _follow_program(self, pump: _SamplePump) -> tuple[str, str | None]:
         try:
             if self.profile.needs_radius:
-                self.turntable.set_radius(self.request.radius_m)
+                # The MicroLYNX sets a user variable with `NAME = value`; the controller
+                # interface has no call for it yet.
+                self.turntable.command(f"{RADIUS_VARIABLE} = {self.request.radius_m:.6g}")
             self.turntable.start_program(self.profile.program)
+        except DeviceUnplugged as exc:
+            raise _RunEnded("error", f"turntable controller unplugged: {exc}") from exc
         except DeviceError as exc:
             raise _RunEnded("error", f"turntable controller: {exc}") from exc
         last_status_wall_s = time.monotonic()
         while True:
             if self._aborted.is_set():
                 raise _RunEnded("aborted", self._abort_reason)
-            try:
-                status = self.turntable.read_status(_POLL_S)
-            except DeviceUnplugged as exc:
-                raise _RunEnded("error", f"turntable controller unplugged: {exc}") from exc
-            except DeviceError as exc:
-                raise _RunEnded("error", f"turntable controller: {exc}") from exc
-            # Samples that arrived before this status belong to the state before it.
-            self._drain(pump)
+            status = self._read_status()
             now_wall_s = time.monotonic()
+            # Samples that arrived while we waited were taken before this status came.
+            self._drain(pump)
             if status is None:
                 if now_wall_s - last_status_wall_s > self.status_timeout_s:
-                    raise _RunEnded("error", f"turntable controller silent: no status line for "
-                                             f"{self.status_timeout_s:g} s")
+                    raise _RunEnded("error", self._silence_reason())
             else:
                 last_status_wall_s = now_wall_s
-                if self._on_table_status(status):
+                if self._on_table_status(status, self._clock.now_s(now_wall_s)):
                     return "completed", None
+            self._write_ready_steps()
             self._report()
+
+    def _read_status(self) -> TableStatus | None:
+        try:
+            return self.turntable.read_status(_POLL_S)
+        except DeviceUnplugged as exc:
+            raise _RunEnded("error", f"turntable controller unplugged: {exc}") from exc
+        except DeviceError as exc:
+            raise _RunEnded("error", f"turntable controller: {exc}") from exc
+
+    def _silence_reason(self) -> str:
+        # The MicroLYNX driver counts the lines it could not read; many of them mean line
+        # noise (baud rate, cable), none mean the controller is off or hung.
+        malformed = getattr(self.turntable, "malformed_lines", 0)
+        if malformed:
+            return (f"turntable controller garbled: no readable status line for "
+                    f"{self.status_timeout_s:g} s ({malformed} unreadable lines; check the "
+                    f"cable and the baud rate)")
+        return (f"turntable controller silent: no status line for {self.status_timeout_s:g} s "
+                f"(expected one per status period while a program runs)")
 
     def _drain(self, pump: _SamplePump) -> None:
         while True:
             try:
-                batch = pump.batches.get_nowait()
+                burst = pump.bursts.get_nowait()
             except queue.Empty:
                 return
-            if isinstance(batch, DeviceUnplugged):
-                raise _RunEnded("error", f"base station unplugged: {batch}")
-            if isinstance(batch, DeviceError):
-                raise _RunEnded("error", f"base station: {batch}")
-            self._on_samples(batch)
+            if isinstance(burst, DeviceUnplugged):
+                raise _RunEnded("error", f"base station unplugged: {burst}")
+            if isinstance(burst, DeviceError):
+                raise _RunEnded("error", f"base station: {burst}")
+            self._on_samples(*burst)
 
-    def _on_samples(self, batch: list[WimuSample]) -> None:
+    def _on_samples(self, wall_s: float, samples: list[WimuSample]) -> None:
         if self._unit_id is None:
-            self._unit_id = batch[0].unit_id
-        t_s = self._clock.seconds(np.array([s.sequence for s in batch]))
-        self._latest_t_s = float(t_s[-1])
-        codes = np.stack([s.codes for s in batch]).astype(np.int32)
+            self._unit_id = samples[0].unit_id
+        t_s = self._clock.seconds(np.array([s.sequence for s in samples]), wall_s)
+        codes = np.stack([s.codes for s in samples]).astype(np.int32)
         rate_dps = self._status.rate_dps if self._status else 0.0
-        if self.profile.stimulus == "azimuth":
-            # Every sample counts; those between segments open the next one.
-            target = self._open or self._pending()
-            target.add(t_s, rate_dps, codes)
-            return
-        step = self._open
-        if step is None or step.keep_from_s is None:
-            return
-        keep = t_s >= step.keep_from_s
-        if keep.any():
-            step.add(t_s[keep], rate_dps, codes[keep])
+        for step in (*self._closing, *([self._open] if self._open else [])):
+            step.take(t_s, rate_dps, codes)
 
-    def _pending(self) -> _OpenStep:
-        if self._pending_segment is None:
-            self._pending_segment = _OpenStep(-1, 0.0)
-        return self._pending_segment
-
-    def _on_table_status(self, status: TableStatus) -> bool:
-        """Apply one status line; True when the program has finished."""
+    def _on_table_status(self, status: TableStatus, device_now_s: float) -> bool:
+        """Apply one status line, seen at WIMU time device_now_s; True when the program is done."""
         self._status = status
         if status.estop or status.state is TestState.ESTOP:
             raise _RunEnded("aborted", "e-stop pressed")
         if status.state is TestState.ABORT:
-            raise _RunEnded("aborted", "the turntable controller stopped the program before it "
-                                       "finished")
+            raise _RunEnded("aborted", "the turntable controller stopped the program before "
+                                       "it finished")
         if status.state is TestState.DONE:
+            if self._open is not None:
+                self._end_step(self._open.last_running_s)
             return True
         if status.state is TestState.RUN:
-            if self._open is not None and self._open.index != status.step_index:
-                self._close_step()  # its step-end was lost; the new step ends it all the same
-            if self._open is None:
-                self._open_step(status)
-            if not status.accelerating and self._open.keep_from_s is None:
-                self._open.keep_from_s = self._latest_t_s + self.request.settle_s
+            step = self._open
+            if step is not None and step.index != status.step_index:
+                # Its step-end line was lost: end it at the last status that saw it running.
+                self._end_step(step.last_running_s)
+                step = None
+            if step is None:
+                step = self._open = self._new_step(status, device_now_s)
+            step.commanded_rate_dps = status.commanded_rate_dps
+            step.last_running_s = device_now_s
+            if step.keep_from_s is None and not status.accelerating:
+                step.keep_from_s = device_now_s + self.request.settle_s
         elif status.state is TestState.STEP_END and self._open is not None:
-            self._close_step()
+            self._end_step(device_now_s)
         return False
 
-    def _open_step(self, status: TableStatus) -> None:
-        step = _OpenStep(status.step_index, status.commanded_rate_dps)
-        if self._pending_segment is not None:
-            step.t_s, step.rate_dps, step.codes = (self._pending_segment.t_s,
-                                                   self._pending_segment.rate_dps,
-                                                   self._pending_segment.codes)
-            self._pending_segment = None
-        self._open = step
+    def _new_step(self, status: TableStatus, device_now_s: float) -> _StepWindow:
+        # Azimuth: the first segment starts with the run (later ones open at the step-end
+        # before them); a rate step opens once its ramp is over.
+        keep_from_s = -math.inf if self._continuous else None
+        return _StepWindow(status.step_index, status.commanded_rate_dps, keep_from_s)
 
-    def _close_step(self) -> None:
+    def _end_step(self, device_end_s: float) -> None:
         step, self._open = self._open, None
+        trailing_guard_s = 0.0 if self._continuous else self.request.settle_s
+        step.keep_until_s = device_end_s - trailing_guard_s
+        self._closing.append(step)
+        if self._continuous and step.index + 1 < len(self.planned_steps):
+            # Segments tile WIMU time: the next one takes every sample from here on, even
+            # those that arrive before the controller's status line for it.
+            self._open = _StepWindow(step.index + 1, 0.0, step.keep_until_s)
+
+    def _finish_closing_steps(self, pump: _SamplePump) -> None:
+        """After DONE: let the samples of the last step arrive, then write it."""
+        deadline_s = time.monotonic() + _FINAL_SAMPLES_WAIT_S
+        while self._closing and time.monotonic() < deadline_s:
+            time.sleep(_POLL_S / 5)
+            self._drain(pump)
+            self._write_ready_steps()
+
+    def _write_ready_steps(self, every: bool = False) -> None:
+        """Write each ended step whose samples have all arrived (or all of them: `every`)."""
+        while self._closing and (every or self._clock.latest_s >= self._closing[0].keep_until_s):
+            self._write_step(self._closing.pop(0))
+
+    def _write_step(self, step: _StepWindow) -> None:
         t_s, rate_dps, codes = step.arrays()
-        extra = {}
-        if self.profile.stimulus == "azimuth":
-            planned = self.profile.steps()
-            if 0 <= step.index < len(planned):
-                extra["stop_angle_deg"] = planned[step.index].stop_angle_deg
-        else:
-            keep = t_s <= self._latest_t_s - self.request.settle_s
-            t_s, rate_dps, codes = t_s[keep], rate_dps[keep], codes[keep]
-        extra["samples"] = len(t_s)
+        extra: dict = {"samples": len(t_s)}
+        if self._continuous and 0 <= step.index < len(self.planned_steps):
+            extra["stop_angle_deg"] = self.planned_steps[step.index].stop_angle_deg
         path = self._writer.write_step(step.index, step.commanded_rate_dps, t_s, rate_dps,
                                        codes, **extra)
         self._steps_written += 1
@@ -408,7 +480,7 @@ class Capture:
             "table_rate_dps": status.rate_dps if status else 0.0,
             "accelerating": status.accelerating if status else False,
             "step_index": status.step_index if status else None,
-            "steps_total": self.steps_total,
+            "steps_total": len(self.planned_steps),
             "steps_written": self._steps_written,
             "estop": status.estop if status else False,
             "state": status.state.value if status else TestState.IDLE.value,
