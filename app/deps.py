@@ -5,11 +5,12 @@ The login issue adds `CurrentUser` here; a route then takes `user: CurrentUser` 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
+from app.services.station_hub import StationHub
 from app.settings import Settings
 
 
@@ -23,10 +24,10 @@ def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_hub(request: Request) -> Any:
+def get_hub(request: Request) -> StationHub:
     return request.app.state.hub
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-HubDep = Annotated[Any, Depends(get_hub)]
+HubDep = Annotated[StationHub, Depends(get_hub)]

@@ -11,11 +11,8 @@ from app.routes.api import api_router
 from app.services import ServiceError, profiles
 from app.settings import Settings
 
-try:  # TEMPORARY until helper-6's agent link lands; removed before the issue closes
-    from app.routes import agent_ws
-    from app.services.station_hub import StationHub
-except ImportError:
-    agent_ws = StationHub = None
+from app.routes import agent_ws
+from app.services.station_hub import StationHub
 
 OPENAPI_TAGS = [
     {"name": "devices", "description": "WIMUs by serial number, their history and current "
@@ -55,9 +52,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = session_factory
-    app.state.hub = StationHub(session_factory) if StationHub else None
+    app.state.hub = StationHub(session_factory)
     app.add_exception_handler(ServiceError, _service_error)
     app.include_router(api_router)
-    if agent_ws is not None:
-        app.include_router(agent_ws.router)
+    app.include_router(agent_ws.router)
     return app

@@ -19,6 +19,6 @@ def read_profiles(session: SessionDep) -> list:
 @router.get("/stations", response_model=list[StationPublic], tags=["stations"])
 def read_stations(session: SessionDep, hub: HubDep) -> list[StationPublic]:
     """Every station, with whether its agent is connected now."""
-    online = set(hub.online_stations()) if hub is not None else set()
+    online = hub.online_stations()
     return [StationPublic.model_validate(s).model_copy(update={"online": s.name in online})
             for s in stations.list_stations(session)]

@@ -11,14 +11,7 @@ from sqlalchemy.orm import Session
 from agent.protocol import Start
 from app.models import RUN_FINISHED, Run, utcnow
 from app.services import Conflict, audit, runs
-try:  # TEMPORARY until helper-6's hub lands; removed before the issue closes
-    from app.services.station_hub import StationBusy, StationOffline
-except ModuleNotFoundError:
-    class StationOffline(Exception):  # type: ignore[no-redef]
-        pass
-
-    class StationBusy(Exception):  # type: ignore[no-redef]
-        pass
+from app.services.station_hub import StationBusy, StationHub, StationOffline
 
 
 def start_command(run: Run) -> Start:
@@ -27,7 +20,7 @@ def start_command(run: Run) -> Start:
                  operator=run.operator or "")
 
 
-async def start_on_station(session: Session, hub, run: Run) -> Run:
+async def start_on_station(session: Session, hub: StationHub, run: Run) -> Run:
     """Ask the run's station to start the (committed, queued) run; Conflict if it cannot."""
     try:
         await hub.start_run(run.station.name, start_command(run))
@@ -39,7 +32,7 @@ async def start_on_station(session: Session, hub, run: Run) -> Run:
     return run
 
 
-async def abort(session: Session, hub, run_id: int, reason: str, actor: str) -> Run:
+async def abort(session: Session, hub: StationHub, run_id: int, reason: str, actor: str) -> Run:
     """Ask the station to stop the run. The agent's run_finished message closes it; a station
     that is offline cannot, so the run is closed as aborted here."""
     run = runs.get_run(session, run_id)

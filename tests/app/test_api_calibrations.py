@@ -1,0 +1,75 @@
+"""Devices, calibrations and review through the REST API."""
+from __future__ import annotations
+
+import pytest
+
+from tests.app.conftest import SENSITIVITY_LSB_PER_DPS
+
+
+def _aligned(client, run_id, version=1) -> dict:
+    return next(c for c in client.get(f"/api/v1/runs/{run_id}/calibrations").json()
+                if c["channel"] == "gyro_z_440" and c["version"] == version)
+
+
+def test_device_history_and_search_ignore_case(client, completed_run):
+    first, second = completed_run("wimu-7"), completed_run("WIMU-7", kind="rerun", seed=1)
+    history = client.get("/api/v1/devices/Wimu-7").json()
+    assert history["serial"] == "WIMU-7" and history["run_count"] == 2
+    assert [r["id"] for r in history["runs"]] == [second, first]
+    assert [r["kind"] for r in history["runs"]] == ["rerun", "calibration"]
+    assert {c["run_id"] for c in history["calibrations"]} == {first, second}
+    assert [d["serial"] for d in client.get("/api/v1/devices?q=mu-7").json()] == ["WIMU-7"]
+    assert client.get("/api/v1/devices/nobody").status_code == 404
+
+
+def test_current_calibration_needs_an_approval(client, completed_run):
+    run_id = completed_run("wimu-8")
+    response = client.get("/api/v1/devices/wimu-8/calibration")
+    assert response.status_code == 404 and "no approved calibration" in response.json()["detail"]
+    target = _aligned(client, run_id)
+    review = client.post(f"/api/v1/calibrations/{target['id']}/reviews",
+                         json={"state": "approved", "reviewer": "qa-kim", "comment": "ok"})
+    assert review.status_code == 201
+    current = client.get("/api/v1/devices/WIMU-8/calibration").json()
+    assert current["model_direction"].startswith("raw_to_physical")
+    [channel] = current["channels"]
+    assert channel["channel"] == "gyro_z_440" and channel["approved_at"]
+    assert channel["sensitivity"] == pytest.approx(SENSITIVITY_LSB_PER_DPS, rel=1e-2)
+
+
+def test_reanalyse_adds_a_version_and_reviews_are_history(client, completed_run):
+    run_id = completed_run()
+    response = client.post(f"/api/v1/runs/{run_id}/calibrations",
+                           json={"method": "robust", "user": "qa-kim"})
+    assert response.status_code == 201
+    assert {c["version"] for c in response.json()} == {2}
+    refused = client.post(f"/api/v1/runs/{run_id}/calibrations",
+                          json={"method": "slope", "user": "qa-kim"})
+    assert refused.status_code == 422 and "cannot be analysed" in refused.json()["detail"]
+    target = _aligned(client, run_id, version=2)
+    for state in ("approved", "rejected"):
+        url = f"/api/v1/calibrations/{target['id']}/reviews"
+        assert client.post(url, json={"state": state, "reviewer": "qa"}).status_code == 201
+    detail = client.get(f"/api/v1/calibrations/{target['id']}").json()
+    assert detail["qa_state"] == "rejected"
+    assert [r["state"] for r in detail["reviews"]] == ["approved", "rejected"]
+    assert detail["result"]["model"]["direction"] == "raw -> physical"
+    again = client.post(f"/api/v1/calibrations/{target['id']}/reviews",
+                        json={"state": "rejected", "reviewer": "qa"})
+    assert again.status_code == 409
+
+
+@pytest.mark.parametrize("body", [{"state": "maybe", "reviewer": "qa"},
+                                  {"state": "approved"}, {"state": "approved", "reviewer": ""}])
+def test_bad_review_is_422(client, completed_run, body):
+    target = _aligned(client, completed_run())
+    assert client.post(f"/api/v1/calibrations/{target['id']}/reviews",
+                       json=body).status_code == 422
+
+
+def test_catalog_lists_profiles_and_stations(client, station_name):
+    names = [p["name"] for p in client.get("/api/v1/profiles").json()]
+    assert names == sorted(["acctst", "azimuth", "gyrfine", "gyrtst2p", "quick"])
+    assert client.get("/api/v1/stations").json()[0] | {"created_at": None} == {
+        "name": "bench-1", "revoked": False, "created_at": None, "last_seen_at": None,
+        "online": False}

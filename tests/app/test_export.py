@@ -1,0 +1,63 @@
+"""The production export: every QA decision exactly once, in order, behind the cursor."""
+from __future__ import annotations
+
+import csv
+import io
+
+import pytest
+
+from app.services import export
+
+
+def _approve(client, run_id, channel="gyro_z_440", state="approved"):
+    target = next(c for c in client.get(f"/api/v1/runs/{run_id}/calibrations").json()
+                  if c["channel"] == channel)
+    client.post(f"/api/v1/calibrations/{target['id']}/reviews",
+                json={"state": state, "reviewer": "qa"}).raise_for_status()
+    return target["id"]
+
+
+def _pull_all(client, since, limit):
+    records = []
+    while True:
+        page = client.get("/api/v1/export/calibrations",
+                          params={"limit": limit, **({"since": since} if since else {})}).json()
+        records += page["records"]
+        if not page["records"]:
+            return records, page["next_cursor"]
+        since = page["next_cursor"]
+
+
+def test_paging_never_misses_or_repeats_and_late_approvals_appear(client, completed_run):
+    first = completed_run("wimu-1")
+    ids = [_approve(client, first, c) for c in ("gyro_z_440", "gyro_z_2000", "gyro_x_440")]
+    records, cursor = _pull_all(client, None, limit=2)
+    assert [r["calibration_id"] for r in records] == ids
+    assert records[0]["device_serial"] == "WIMU-1" and records[0]["event"] == "approved"
+    assert set(records[0]) == set(export.FIELDS)
+    assert _pull_all(client, cursor, limit=2) == ([], cursor)  # nothing new, cursor kept
+    second = completed_run("wimu-2", seed=4)
+    late = _approve(client, second)
+    revoked = _approve(client, first, "gyro_x_440", state="rejected")
+    records, _ = _pull_all(client, cursor, limit=100)
+    assert [(r["calibration_id"], r["event"]) for r in records] == \
+        [(late, "approved"), (revoked, "rejected")]
+
+
+def test_csv_has_the_same_records_and_the_cursor_in_a_header(client, completed_run):
+    run_id = completed_run()
+    _approve(client, run_id)
+    response = client.get("/api/v1/export/calibrations", headers={"Accept": "text/csv"})
+    assert response.headers["content-type"].startswith("text/csv")
+    rows = list(csv.DictReader(io.StringIO(response.text)))
+    json_page = client.get("/api/v1/export/calibrations").json()
+    assert len(rows) == 1 and tuple(rows[0]) == export.FIELDS
+    assert float(rows[0]["sensitivity"]) == json_page["records"][0]["sensitivity"]
+    assert response.headers["x-next-cursor"] == json_page["next_cursor"]
+
+
+@pytest.mark.parametrize("params", [{"since": "not-a-cursor"}, {"since": "cmV2aWV3Oi0x"},
+                                    {"limit": 0}, {"limit": 5000}])
+def test_bad_cursor_or_limit_is_422(client, params):
+    response = client.get("/api/v1/export/calibrations", params=params)
+    assert response.status_code == 422
