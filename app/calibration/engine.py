@@ -1,0 +1,271 @@
+"""The calibration of one run: every channel the stimulus excites, step by step to a line.
+
+The order follows the method: stimulus of each step, step statistics with glitch screening and
+saturation, linear range, weighted line, figures of merit, noise of the zero-stimulus dwell;
+then the figures that compare channels (cross-axis, gain ratio of the two gyro outputs).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from agent.rundir import RunData
+
+from .datasheet import channel_axis_family, datasheet_conversion
+from .fit import LineFit, wls_line
+from .linear_range import (DEFAULT_SLOPE_THRESHOLD, LinearRange, robust_linear_range,
+                           slope_threshold_range)
+from .metrics import (Estimate, asymmetry_pct, bias_input_units, nonlinearity_pct_fs,
+                      radius_share, ratio)
+from .noise import allan_noise
+from .step_stats import StepStats, glitch_mask, step_statistics
+from .stimulus import STIMULUS_KIND, STIMULUS_UNIT, step_stimulus
+
+ALGORITHM_VERSION = "wimucal-cal/1"
+METHODS = ("robust", "slope")
+MIN_STEPS = 3
+# A gyro output's axis and range are both in its name; these are the two ranges.
+GAIN_RATIO_FAMILIES = ("gyro_440", "gyro_2000")
+
+MODEL = {
+    "direction": "raw -> physical",
+    "formula": "physical = (code - zero_offset_lsb) / sensitivity",
+    "apply": "app.calibration.apply(calibration, codes)",
+}
+
+
+class CalibrationError(ValueError):
+    """The run cannot be calibrated as asked (wrong stimulus, too few usable steps, ...)."""
+
+
+@dataclass
+class ChannelCalibration:
+    channel: str
+    unit: str
+    kind: str
+    stimulus: str
+    role: str                       # "aligned" (sensing axis on the stimulus) or "cross-axis"
+    method: str
+    threshold: float | None
+    zero_offset_lsb: float
+    zero_offset_stderr: float
+    sensitivity: float              # lsb per input unit
+    sensitivity_stderr: float
+    offset_sensitivity_covariance: float
+    range_min: float
+    range_max: float
+    nonlinearity_pct_fs: float | None
+    nonlinearity_rms_pct_fs: float | None
+    asymmetry_pct: float | None
+    asymmetry_stderr: float | None
+    chi2: float
+    dof: int
+    n_steps_used: int
+    steps_excluded: list[dict]
+    steps: list[dict]
+    bias: dict | None
+    noise: dict | None
+    radius: dict | None
+    sample_rate_hz: float
+    cross_axis_pct: dict | None = None
+    gain_ratio_440_2000: dict | None = None
+    model: dict = field(default_factory=lambda: dict(MODEL))
+    algorithm_version: str = ALGORITHM_VERSION
+
+    @property
+    def sensitivity_estimate(self) -> Estimate:
+        return Estimate(self.sensitivity, self.sensitivity_stderr)
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["sensitivity_unit"] = f"lsb/({self.unit})"
+        return _json_safe(data)
+
+
+def _json_safe(value):
+    """NaN and inf are not JSON: they become null."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def run_stimuli(run: RunData) -> np.ndarray:
+    """x of every step, along the aligned axis's positive direction.
+
+    For a rate run x = aligned_sign * table rate, so a unit mounted upside down still gets a
+    positive sensitivity for its own axis; centripetal_sign already does this for a radius.
+    """
+    header = run.header
+    stimulus = header["stimulus"]
+    if stimulus not in STIMULUS_KIND:
+        raise CalibrationError(f"{run.path / 'run.json'}: stimulus {stimulus!r} is not a "
+                               "calibration run (expected 'rate' or 'centripetal')")
+    sign = 1 if stimulus == "centripetal" else int(header.get("aligned_sign") or 1)
+    return np.array([sign * step_stimulus(s.table_rate_dps, stimulus, header.get("radius_m"),
+                                          header.get("centripetal_sign")) for s in run.steps])
+
+
+def find_linear_range(x: np.ndarray, stats: list[StepStats], method: str,
+                      threshold: float | None) -> LinearRange:
+    y = np.array([s.mean_lsb for s in stats])
+    sigma = np.array([s.stderr_lsb for s in stats])
+    saturated = np.array([s.saturated for s in stats])
+    usable = np.array([s.n >= 2 and np.isfinite(s.stderr_lsb) and s.stderr_lsb > 0 for s in stats])
+    if method == "robust":
+        return robust_linear_range(x, y, sigma, saturated, usable)
+    if method == "slope":
+        return slope_threshold_range(x, y, usable, DEFAULT_SLOPE_THRESHOLD
+                                     if threshold is None else threshold)
+    raise CalibrationError(f"method {method!r}: expected one of {', '.join(METHODS)}")
+
+
+def zero_dwell(x: np.ndarray, codes: list[np.ndarray], in_range: np.ndarray) -> np.ndarray | None:
+    """Glitch-free codes of the longest in-range step at the smallest |stimulus|."""
+    candidates = [i for i in np.flatnonzero(in_range)]
+    if not candidates:
+        return None
+    smallest = min(abs(x[i]) for i in candidates)
+    at_zero = [i for i in candidates if abs(x[i]) <= smallest + 1e-9]
+    longest = max(at_zero, key=lambda i: codes[i].size)
+    return codes[longest][~glitch_mask(codes[longest])]
+
+
+def step_table(run: RunData, x: np.ndarray, stats: list[StepStats], fit: LineFit,
+               linear: LinearRange) -> list[dict]:
+    residual = np.array([s.mean_lsb for s in stats]) - fit.predict(x)
+    return [{"index": step.index, "stimulus": float(x[i]), "mean_lsb": s.mean_lsb,
+             "std_lsb": s.std_lsb, "stderr_lsb": s.stderr_lsb, "n": s.n, "glitches": s.glitches,
+             "saturated": s.saturated, "residual_lsb": float(residual[i]),
+             "used": bool(linear.in_range[i]), "excluded_reason": linear.excluded.get(i)}
+            for i, (step, s) in enumerate(zip(run.steps, stats))]
+
+
+def calibrate_channel(run: RunData, name: str, x: np.ndarray, *, method: str = "robust",
+                      threshold: float | None = None,
+                      radius_tolerance_m: float | None = None) -> ChannelCalibration:
+    """One channel of a run, given the steps' stimuli x (see run_stimuli)."""
+    column = run.channel_index(name)
+    channel = run.channels[column]
+    codes = [s.codes[:, column] for s in run.steps]
+    stats = step_statistics(codes)
+    linear = find_linear_range(x, stats, method, threshold)
+    used = linear.in_range
+    if used.sum() < MIN_STEPS or np.unique(x[used]).size < 2:
+        raise CalibrationError(
+            f"{run.path / 'run.json'}: channel {name}: too few usable steps in the linear range "
+            f"({int(used.sum())}; need {MIN_STEPS} at two or more stimuli)")
+    y = np.array([s.mean_lsb for s in stats])
+    sigma = np.array([s.stderr_lsb for s in stats])
+    fit = wls_line(x[used], y[used], sigma[used])
+    offset = Estimate(fit.offset_lsb, fit.offset_stderr)
+    sensitivity = Estimate(fit.sensitivity, fit.sensitivity_stderr)
+    range_min, range_max = float(x[used].min()), float(x[used].max())
+    nonlinearity = nonlinearity_pct_fs(y[used] - fit.predict(x[used]), fit.sensitivity,
+                                       range_min, range_max)
+    asymmetry = asymmetry_pct(x[used], y[used], sigma[used])
+    nominal = datasheet_conversion(name)
+    bias = None
+    if nominal is not None:
+        b = bias_input_units(offset, sensitivity, nominal[0])
+        bias = {"value": b.value, "stderr": b.stderr, "unit": channel.unit,
+                "relative_to_lsb": nominal[0],
+                "meaning": "zero-input reading, in input units, of the datasheet zero code"}
+    sample_rate_hz = float(run.header["sample_rate_hz"])
+    dwell = zero_dwell(x, codes, used)
+    noise = (allan_noise((dwell - dwell.mean()) / fit.sensitivity, sample_rate_hz, channel.unit)
+             if dwell is not None and fit.sensitivity != 0 else None)
+    radius = None
+    if run.header["stimulus"] == "centripetal":
+        tolerance_m = (radius_tolerance_m if radius_tolerance_m is not None
+                       else run.header.get("radius_tolerance_m"))
+        if tolerance_m is not None:
+            radius = radius_share(sensitivity, float(run.header["radius_m"]), float(tolerance_m))
+    return ChannelCalibration(
+        channel=name, unit=channel.unit, kind=channel.kind, stimulus=run.header["stimulus"],
+        role="cross-axis", method=method,
+        threshold=(threshold if threshold is not None else DEFAULT_SLOPE_THRESHOLD)
+        if method == "slope" else None,
+        zero_offset_lsb=offset.value, zero_offset_stderr=offset.stderr,
+        sensitivity=sensitivity.value, sensitivity_stderr=sensitivity.stderr,
+        offset_sensitivity_covariance=float(fit.covariance[0, 1]),
+        range_min=range_min, range_max=range_max,
+        nonlinearity_pct_fs=nonlinearity[0] if nonlinearity else None,
+        nonlinearity_rms_pct_fs=nonlinearity[1] if nonlinearity else None,
+        asymmetry_pct=asymmetry.value if asymmetry else None,
+        asymmetry_stderr=asymmetry.stderr if asymmetry else None,
+        chi2=fit.chi2, dof=fit.dof, n_steps_used=int(used.sum()),
+        steps_excluded=[{"index": run.steps[i].index, "reason": reason}
+                        for i, reason in sorted(linear.excluded.items())],
+        steps=step_table(run, x, stats, fit, linear), bias=bias, noise=noise, radius=radius,
+        sample_rate_hz=sample_rate_hz)
+
+
+def aligned_axis(run: RunData, calibrations: list[ChannelCalibration], family: str) -> str:
+    """The header's aligned axis, else the axis of the family's largest response."""
+    axis = run.header.get("aligned_axis")
+    if axis in ("x", "y", "z"):
+        return axis
+    members = [c for c in calibrations if channel_axis_family(c.channel)[1] == family]
+    return channel_axis_family(max(members, key=lambda c: abs(c.sensitivity)).channel)[0]
+
+
+def compare_channels(run: RunData, calibrations: list[ChannelCalibration]) -> None:
+    """Fill role, cross-axis % (of the same family's aligned channel) and 440/2000 gain ratio."""
+    by_name = {c.channel: c for c in calibrations}
+    families = {channel_axis_family(c.channel)[1] for c in calibrations}
+    for family in families:
+        axis = aligned_axis(run, calibrations, family)
+        reference = next((c for c in calibrations
+                          if channel_axis_family(c.channel) == (axis, family)), None)
+        for c in calibrations:
+            c_axis, c_family = channel_axis_family(c.channel)
+            if c_family != family:
+                continue
+            if c_axis == axis:
+                c.role = "aligned"
+            elif reference is not None:
+                share = ratio(c.sensitivity_estimate, reference.sensitivity_estimate)
+                c.cross_axis_pct = {"value": 100 * share.value, "stderr": 100 * share.stderr,
+                                    "reference_channel": reference.channel}
+    for axis in ("x", "y", "z"):
+        fine = by_name.get(f"gyro_{axis}_440")
+        coarse = by_name.get(f"gyro_{axis}_2000")
+        if fine is None or coarse is None or fine.role != "aligned":
+            continue  # a cross-axis response is too small for a meaningful ratio
+        gain = ratio(fine.sensitivity_estimate, coarse.sensitivity_estimate)
+        fine.gain_ratio_440_2000 = coarse.gain_ratio_440_2000 = {
+            "value": gain.value, "stderr": gain.stderr,
+            "channels": [fine.channel, coarse.channel]}
+
+
+def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | None = None,
+                  channels: list[str] | None = None,
+                  radius_tolerance_m: float | None = None) -> list[ChannelCalibration]:
+    """Calibrate the named channels, or every channel whose kind the stimulus excites."""
+    if method not in METHODS:
+        raise CalibrationError(f"method {method!r}: expected one of {', '.join(METHODS)}")
+    x = run_stimuli(run)
+    kind = STIMULUS_KIND[run.header["stimulus"]]
+    if channels is None:
+        channels = [c.name for c in run.channels if c.kind == kind]
+    for name in channels:
+        found = run.channels[run.channel_index(name)]
+        if found.kind != kind:
+            raise CalibrationError(
+                f"{run.path / 'run.json'}: channel {name} is a {found.kind}; a "
+                f"{run.header['stimulus']} run calibrates {kind} channels "
+                f"({STIMULUS_UNIT[run.header['stimulus']]})")
+    calibrations = [calibrate_channel(run, name, x, method=method, threshold=threshold,
+                                      radius_tolerance_m=radius_tolerance_m)
+                    for name in channels]
+    compare_channels(run, calibrations)
+    return calibrations

@@ -1,0 +1,63 @@
+"""Azimuth validation (the paper's Table III): integrate a gyro channel through known stops.
+
+The azimuth program moves the table 0-180-0-360-180-0 degrees and pauses at each stop; every
+sample is kept, so the integral of the converted rate from the start is the unit's idea of
+the table angle. Read at the end of each pause it is compared with the commanded stop, once
+with the datasheet conversion and once with the calibrated one.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from agent.rundir import StepData
+
+# A spike is a lone sample this many robust sigmas of the sample-to-sample change away from
+# both neighbours. Whole-step median rules do not fit here: the rate ramps within a step.
+SPIKE_MADS = 8.0
+MIN_DIFF_SCALE_LSB = 1.4826
+
+
+def spike_mask(codes: np.ndarray) -> np.ndarray:
+    """True for single-sample glitches: far from both neighbours, which agree with each other."""
+    codes = np.asarray(codes, dtype=np.float64)
+    mask = np.zeros(codes.size, dtype=bool)
+    if codes.size < 3:
+        return mask
+    diff = np.diff(codes)
+    scale = max(1.4826 * np.median(np.abs(diff - np.median(diff))), MIN_DIFF_SCALE_LSB)
+    limit = SPIKE_MADS * scale
+    left, right = codes[1:-1] - codes[:-2], codes[1:-1] - codes[2:]
+    neighbours = np.abs(codes[2:] - codes[:-2])
+    mask[1:-1] = ((np.abs(left) > limit) & (np.abs(right) > limit)
+                  & (np.sign(left) == np.sign(right)) & (neighbours <= limit))
+    return mask
+
+
+def integrated_angle_deg(t_s: np.ndarray, codes: np.ndarray, zero_offset_lsb: float,
+                         sensitivity: float, axis_sign: int = 1) -> np.ndarray:
+    """Cumulative angle [deg] at every sample; spikes are replaced by their neighbours' mean."""
+    codes = np.asarray(codes, dtype=np.float64).copy()
+    spikes = np.flatnonzero(spike_mask(codes))
+    codes[spikes] = (codes[spikes - 1] + codes[spikes + 1]) / 2
+    rate_dps = axis_sign * (codes - zero_offset_lsb) / sensitivity
+    steps_deg = np.diff(t_s) * (rate_dps[1:] + rate_dps[:-1]) / 2  # trapezoid
+    return np.concatenate(([0.0], np.cumsum(steps_deg)))
+
+
+def azimuth_errors(steps: list[StepData], stop_angles_deg: list[float], column: int,
+                   datasheet: tuple[float, float], calibrated: tuple[float, float],
+                   axis_sign: int = 1, start_angle_deg: float = 0.0) -> list[dict]:
+    """Angle error at each stop for two conversions, each (zero_offset_lsb, sensitivity)."""
+    t_s = np.concatenate([s.t_s for s in steps])
+    codes = np.concatenate([s.codes[:, column] for s in steps])
+    ends = np.cumsum([s.t_s.size for s in steps]) - 1
+    angles = {name: start_angle_deg + integrated_angle_deg(t_s, codes, *conversion, axis_sign)
+              for name, conversion in (("datasheet", datasheet), ("calibrated", calibrated))}
+    rows = []
+    for step, stop_deg, end in zip(steps, stop_angles_deg, ends):
+        row = {"index": step.index, "stop_angle_deg": stop_deg}
+        for name, angle in angles.items():
+            row[f"{name}_deg"] = float(angle[end])
+            row[f"{name}_error_deg"] = float(angle[end] - stop_deg)
+        rows.append(row)
+    return rows
