@@ -83,5 +83,5 @@ def prepare_database(engine: Engine, database_url: str, *, migrate: bool) -> Non
     if current != head:
         raise DatabaseNotReady(
             f"the database {safe_url} is at schema revision {current or '(empty)'}, the code "
-            f"needs {head}. Upgrade it with `alembic -x url=... upgrade head` or start with "
-            "WIMUCAL_MIGRATE_ON_START=true.")
+            f"needs {head}. Upgrade it with `WIMUCAL_DATABASE_URL=... alembic upgrade head` "
+            "or start with WIMUCAL_MIGRATE_ON_START=true.")

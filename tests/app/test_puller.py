@@ -1,0 +1,88 @@
+"""docs/puller.py against a real `wimucal serve` process and the real PostgreSQL."""
+from __future__ import annotations
+
+import importlib.util
+import socket
+import subprocess
+import sys
+import time
+import uuid
+
+import httpx
+import psycopg
+import pytest
+
+from app.db import PROJECT_ROOT
+from tests.app.conftest import POSTGRES_ADMIN_DSN, _admin, _postgres_unavailable
+
+
+def _load_puller():
+    spec = importlib.util.spec_from_file_location("puller", PROJECT_ROOT / "docs" / "puller.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def server(database_url, tmp_path):
+    port = _free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--database-url",
+         database_url, "--data-dir", str(tmp_path / "data")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                httpx.get(f"{url}/api/v1/profiles", timeout=1).raise_for_status()
+                break
+            except httpx.HTTPError:
+                if process.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"server did not start: {process.stdout.read()}")
+                time.sleep(0.2)
+        yield url
+    finally:
+        process.terminate()
+        process.wait(timeout=30)
+
+
+@pytest.fixture
+def target_dsn():
+    reason = _postgres_unavailable()
+    if reason:
+        pytest.skip(reason)
+    name = f"wimucal_prod_{uuid.uuid4().hex[:12]}"
+    _admin(f'CREATE DATABASE "{name}"')
+    yield f"{POSTGRES_ADMIN_DSN.rsplit('/', 1)[0]}/{name}"
+    _admin(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def test_puller_upserts_each_record_once(completed_run, server, target_dsn):
+    puller = _load_puller()
+    run_id = completed_run("wimu-3")
+    calibrations = httpx.get(f"{server}/api/v1/runs/{run_id}/calibrations").json()
+    by_channel = {c["channel"]: c["id"] for c in calibrations}
+
+    def review(channel, state):
+        httpx.post(f"{server}/api/v1/calibrations/{by_channel[channel]}/reviews",
+                   json={"state": state, "reviewer": "qa"}).raise_for_status()
+
+    review("gyro_z_440", "approved")
+    review("gyro_z_2000", "approved")
+    assert puller.pull(server, target_dsn, limit=1) == 2
+    assert puller.pull(server, target_dsn) == 0  # a second pull finds nothing new
+    review("gyro_z_2000", "rejected")
+    assert puller.pull(server, target_dsn) == 1
+    with psycopg.connect(target_dsn) as connection:
+        rows = connection.execute("SELECT channel, event, device_serial, sensitivity "
+                                  "FROM wimucal_calibrations ORDER BY channel").fetchall()
+    assert [(r[0], r[1], r[2]) for r in rows] == [("gyro_z_2000", "rejected", "WIMU-3"),
+                                                   ("gyro_z_440", "approved", "WIMU-3")]
+    assert rows[1][3] == pytest.approx(3.719168, rel=1e-2)
