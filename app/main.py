@@ -8,7 +8,7 @@ from fastapi.responses import JSONResponse
 
 from app.db import make_engine, make_session_factory, prepare_database
 from app.routes.api import api_router
-from app.services import ServiceError, profiles
+from app.services import ServiceError, profiles, stations
 from app.settings import Settings
 
 from app.routes import agent_ws
@@ -39,6 +39,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     session_factory = make_session_factory(engine)
     with session_factory() as session:
         profiles.sync_profiles(session)
+        for name, token in settings.station_tokens.items():
+            stations.provision(session, name, token)
         session.commit()
 
     @asynccontextmanager

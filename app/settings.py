@@ -30,6 +30,9 @@ class Settings(BaseSettings):
     migrate_on_start: bool = Field(True, description="Run Alembic migrations to head on "
                                    "start; when false the server refuses an out-of-date "
                                    "database with a message saying how to upgrade it.")
+    station_tokens: dict[str, str] = Field(default_factory=dict, description="Stations to "
+                                           "create or update on start, as JSON "
+                                           "{name: token}; tokens of 32+ random characters.")
     secret_key: str = Field(DEVELOPMENT_SECRET, description="Signs browser sessions (the "
                             "login issue); must be set to a random value in production.")
     session_max_age_s: int = Field(8 * 3600, gt=0, description="Lifetime of a browser "

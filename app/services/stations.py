@@ -13,6 +13,8 @@ from app.services import Conflict, Invalid, NotFound
 
 STATION_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 TOKEN_BYTES = 32  # 256 bits: a plain SHA-256 of the token is then safe to store
+# A configured token must be as hard to guess as a generated one is (~190 bits of base64).
+MIN_PROVISIONED_TOKEN_CHARS = 32
 
 
 def hash_token(token: str) -> str:
@@ -31,6 +33,18 @@ def create_station(session: Session, name: str) -> tuple[Station, str]:
     session.add(station)
     session.flush()
     return station, token
+
+
+def provision(session: Session, name: str, token: str) -> Station:
+    """Make station `name` exist with this token (from site configuration); revives it."""
+    if len(token) < MIN_PROVISIONED_TOKEN_CHARS:
+        raise Invalid(f"token for station {name!r}: expected at least "
+                      f"{MIN_PROVISIONED_TOKEN_CHARS} random characters")
+    station = session.scalar(select(Station).where(Station.name == name))
+    if station is None:
+        station, _ = create_station(session, name)
+    station.token_sha256, station.revoked = hash_token(token), False
+    return station
 
 
 def authenticate(session: Session, token: str) -> Station | None:

@@ -152,3 +152,14 @@ def test_sqlite_has_wal_and_foreign_keys(engine):
     with engine.connect() as connection:
         assert connection.execute(text("PRAGMA journal_mode")).scalar() == "wal"
         assert connection.execute(text("PRAGMA foreign_keys")).scalar() == 1
+
+
+def test_provisioned_station_token_from_settings(settings, database_url):
+    from app.main import create_app
+    token = "t" * 40
+    app = create_app(settings.model_copy(update={"station_tokens": {"sim-station": token}}))
+    with app.state.session_factory() as session:
+        assert stations.authenticate(session, token).name == "sim-station"
+        with pytest.raises(Invalid, match="at least 32"):
+            stations.provision(session, "x", "short")
+    app.state.engine.dispose()
