@@ -1,0 +1,225 @@
+"""MicroLynx driver against the simulated controller on a real pty: exchange, errors, faults."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import serial
+
+from agent.devices.interfaces import DeviceError, DeviceUnplugged
+from agent.devices.interfaces import TestState as State
+from agent.devices.microlynx import MicroLynx, error_meaning, parse_status
+from agent.sim.clock import SimClock
+from agent.sim.motion import TableMotion
+from agent.sim.pty import PtyDevice
+from agent.sim.turntable import SimTurntable
+
+END_STATES = (State.DONE, State.ESTOP, State.ABORT)
+
+
+@pytest.fixture
+def clock() -> SimClock:
+    return SimClock(time_scale=100.0)
+
+
+@pytest.fixture
+def motion(clock: SimClock) -> TableMotion:
+    return TableMotion(clock)
+
+
+@pytest.fixture
+def sim(clock, motion):
+    pty = PtyDevice()
+    table = SimTurntable(pty, motion, clock, status_period_s=0.25)
+    table.start()
+    yield table
+    table.stop()
+    pty.unplug()
+
+
+@pytest.fixture
+def driver(sim):
+    controller = MicroLynx(sim.pty.path, answer_timeout_s=1.0)
+    controller.open()
+    yield controller
+    controller.close()
+
+
+def run_to_end(driver: MicroLynx) -> list:
+    statuses = []
+    while not statuses or statuses[-1].state not in END_STATES:
+        status = driver.read_status(10.0)
+        assert status is not None, f"no status after {statuses[-3:]}"
+        statuses.append(status)
+    return statuses
+
+
+def test_open_returns_banner_and_sets_full_duplex(sim):
+    controller = MicroLynx(sim.pty.path)
+    try:
+        assert controller.open() == "VER = 1.552 SER = NSC1S-0001"
+        assert controller.print_value("ECHO") == "0"
+    finally:
+        controller.close()
+
+
+def test_open_recovers_a_controller_left_in_echo_2(sim):
+    with serial.Serial(sim.pty.path) as terminal:
+        terminal.write(b"ECHO=2\r")  # replies only to PRINT and LIST from now on
+    again = MicroLynx(sim.pty.path, answer_timeout_s=1.0)
+    assert again.open().startswith("VER = 1.552")
+    again.close()
+
+
+def test_command_strips_echo_and_blank_lines(driver):
+    assert driver.command("PRINT POS") == ["0.000"]
+    assert driver.command("ACCL = 1500") == []
+    assert driver.print_value("ACCL") == "1500"
+    assert driver.print_value("MVG") == "FALSE"
+
+
+def test_error_raises_with_code_and_meaning_then_is_cleared(driver):
+    with pytest.raises(DeviceError, match=r"'FROB 1'.*error 4013 \(unacceptable command\)"):
+        driver.command("FROB 1")
+    assert driver.print_value("ERROR") == "0"
+    with pytest.raises(DeviceError, match="5001"):
+        driver.print_value("NOSUCH")
+    with pytest.raises(DeviceError, match="8001 .program label not found"):
+        driver.start_program("nosuch")
+    with pytest.raises(DeviceError, match="expected a program label"):
+        driver.start_program("bad name!")
+
+
+def test_error_meanings_fall_back_to_the_thousands_group():
+    assert error_meaning(7001) == "stall detected"
+    assert error_meaning(6042) == "motion error"
+    assert error_meaning(123) == "unknown error"
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        "ST 1.0 1 0 0 RUN",                     # too few fields
+        "ST 1.0 2 0 0 RUN 1.0 0.0",             # accel flag not 0/1
+        "ST 1.0 1 -1 0 RUN 1.0 0.0",            # negative step
+        "ST 1.0 1 0 0 WALK 1.0 0.0",            # unknown state
+        "ST nan 1 0 0 RUN 1.0 0.0",             # not finite
+        "XX 1.0 1 0 0 RUN 1.0 0.0",
+    ],
+)
+def test_parse_status_refuses_malformed_lines(line):
+    assert parse_status(line) is None
+
+
+def test_parse_status_reads_every_field():
+    status, pos_deg = parse_status("ST -99.970 1 3 0 STEPEND -100.000 -1007.740")
+    assert (status.rate_dps, status.accelerating, status.step_index, status.estop) == (
+        -99.97, True, 3, False,
+    )
+    assert status.state is State.STEP_END and status.commanded_rate_dps == -100.0
+    assert pos_deg == -1007.74
+
+
+def test_upload_program_and_run_it(driver):
+    driver.upload_program("ramp3", [(0.0, 0.5), (150.0, 1.0), (-150.0, 1.0), (0.0, 0.5)])
+    assert driver.command("LIST ramp3")[:3] == ["LBL ramp3", "SLEW 0", "DELAY 500"]
+    driver.start_program("ramp3")
+    statuses = run_to_end(driver)
+    assert [s.commanded_rate_dps for s in statuses if s.state is State.STEP_END] == [
+        0.0, 150.0, -150.0, 0.0,
+    ]
+    assert statuses[-1].state is State.DONE and driver.position_deg is not None
+
+
+def test_upload_refuses_bad_steps(driver):
+    with pytest.raises(ValueError, match="at least one"):
+        driver.upload_program("empty", [])
+    with pytest.raises(ValueError, match=r"step 1: expected \(rate_dps, dwell_s\)"):
+        driver.upload_program("neg", [(0.0, 1.0), (10.0, -1.0)])
+    with pytest.raises(ValueError, match="program label"):
+        driver.upload_program("waytoolongname", [(0.0, 1.0)])
+
+
+def test_commands_during_a_program_keep_its_status_lines(driver):
+    driver.start_program("quick")
+    seen = [driver.read_status(10.0)]
+    positions_deg = [float(driver.print_value("POS")) for _ in range(20)]
+    assert all(math.isfinite(p) for p in positions_deg)
+    statuses = seen + run_to_end(driver)
+    assert statuses[-1].state is State.DONE
+    steps = [s.step_index for s in statuses]
+    assert steps == sorted(steps) and steps[-1] == 7
+    assert driver.malformed_lines == 0
+
+
+def test_stop_aborts_the_program_and_the_table(driver, motion, clock):
+    driver.start_program("gyrtst2p")
+    while driver.read_status(10.0).step_index < 2:
+        pass
+    driver.stop()
+    assert run_to_end(driver)[-1].state is State.ABORT
+    clock.sleep(motion.arrival_s() + motion.settle_time_s - clock.now_s())
+    assert driver.print_value("MVG") == "FALSE"
+    assert motion.state_at(clock.now_s()).rate_dps == pytest.approx(0.0, abs=0.05)
+
+
+def test_garbled_controller_is_counted_never_crashes(driver, sim):
+    driver.upload_program("long", [(0.0, 100.0), (10.0, 1.0)])  # outlasts the garbled spell
+    driver.start_program("long")
+    assert driver.read_status(10.0) is not None
+    sim.garble = 1.0
+    with pytest.raises(DeviceError, match="did not answer 'PRINT POS' within 0.3 s"):
+        driver.command("PRINT POS", timeout_s=0.3)
+    assert driver.read_status(0.3) is None
+    assert driver.malformed_lines > 0
+    sim.garble = 0.0
+    assert run_to_end(driver)[-1].state is State.DONE
+
+
+def test_partly_garbled_lines_are_skipped(driver, sim):
+    sim.garble = 0.3
+    driver.start_program("quick")
+    statuses = []
+    while (status := driver.read_status(0.5)) is not None and status.state not in END_STATES:
+        statuses.append(status)
+    sim.garble = 0.0
+    assert statuses and driver.malformed_lines > 0
+
+
+def test_silent_controller_times_out(driver, sim):
+    sim.silent = True
+    with pytest.raises(DeviceError, match="did not answer 'PRINT VEL' within 0.3 s"):
+        driver.command("PRINT VEL", timeout_s=0.3)
+    assert driver.read_status(0.3) is None
+    driver.stop()  # never raises
+    sim.silent = False
+    assert driver.command("PRINT ERROR") == ["0"]
+
+
+def test_unplugged_port_raises_device_unplugged(driver, sim):
+    driver.start_program("quick")
+    sim.unplug()
+    with pytest.raises(DeviceUnplugged, match="went away"):
+        while True:
+            driver.read_status(1.0)
+    with pytest.raises(DeviceUnplugged):
+        driver.command("PRINT POS")
+    driver.stop()
+    driver.close()
+
+
+def test_missing_port_and_port_without_controller():
+    with pytest.raises(DeviceError, match="cannot open turntable controller port"):
+        MicroLynx("/dev/nonexistent-turntable").open()
+    looped = MicroLynx("loop://", answer_timeout_s=0.3)  # our own bytes come back: no prompt
+    with pytest.raises(DeviceError, match="did not answer 'ECHO = 0'"):
+        looped.open()
+    looped.close()
+
+
+def test_spy_url_opens_the_same_controller(sim, tmp_path):
+    trace = tmp_path / "trace.txt"
+    controller = MicroLynx(f"spy://{sim.pty.path}?file={trace}")
+    assert controller.open().startswith("VER = 1.552")
+    controller.close()
+    assert trace.stat().st_size > 0  # the hex-dump tracer saw the exchange
