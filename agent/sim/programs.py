@@ -215,6 +215,8 @@ class ProgramRunner:
     def poll(self, now_s: float) -> float:
         """Advance to now_s, printing what happened; return when it next needs a poll."""
         while not self.finished:
+            # A command issued in the previous pass started after the caller's now_s.
+            now_s = max(now_s, self._clock.now_s())
             if self._stopping:
                 if now_s < self._motion.arrival_s():
                     return self._motion.arrival_s()
