@@ -65,10 +65,11 @@ def read_step_samples(session: SessionDep, request: Request, run_id: int, index:
     """The step's raw samples: time, reported table rate and integer codes per channel."""
     step, data, names = runs.step_samples(session, run_id, index)
     if format == "csv" or (format is None and "text/csv" in request.headers.get("accept", "")):
+        filename = f"run{run_id}_step_{index:03d}.csv"
         return PlainTextResponse(
             format_step_csv(names, data.t_s, data.table_rate_dps, data.codes),
-            media_type="text/csv", headers={"Content-Disposition":
-                                            f'attachment; filename="run{run_id}_step_{index:03d}.csv"'})
+            media_type="text/csv",
+            headers={"Content-Disposition": f'attachment; filename="{filename}"'})
     return {"run_id": run_id, "index": step.index, "commanded_rate_dps": step.commanded_rate_dps,
             "channels": names, "t_s": data.t_s.tolist(),
             "table_rate_dps": data.table_rate_dps.tolist(), "codes": data.codes.tolist()}

@@ -21,8 +21,8 @@ CURSOR_PREFIX = "review:"
 MAX_PAGE = 1000
 # Columns of a record, in CSV order (docs/export.md describes each).
 FIELDS = ("record_id", "event", "reviewed_at", "reviewer", "comment", "calibration_id",
-          "device_serial", "device_model", "channel", "unit", "role", "version", "method", "threshold",
-          "algorithm_version", "sensitivity", "sensitivity_stderr", "zero_offset_lsb",
+          "device_serial", "device_model", "channel", "unit", "role", "version", "method",
+          "threshold", "algorithm_version", "sensitivity", "sensitivity_stderr", "zero_offset_lsb",
           "zero_offset_stderr", "range_min", "range_max", "nonlinearity_pct_fs",
           "asymmetry_pct", "calibrated_at", "run_id", "run_kind", "run_created_at",
           "station", "profile", "orientation", "radius_m")
