@@ -48,11 +48,17 @@ _SEQUENCE_MODULO = 65536
 _POLL_S = 0.05
 # After the program's DONE, how long (wall) the last step may wait for its samples to arrive.
 _FINAL_SAMPLES_WAIT_S = 1.0
-# Bursts the device clock remembers; the freshest of them sets "now".
+# Bursts the device clock remembers: the freshest sets "now", all of them the clock's rate
+# against the wall clock (recent ones only, so a backlog read at the start is soon forgotten).
 _RECENT_BURSTS = 8
-# Wall span over which the WIMU clock's rate against the wall clock is measured before it is
-# used to extrapolate (shorter spans are dominated by burst jitter).
-_MIN_RATE_SPAN_WALL_S = 0.2
+# Shorter wall spans measure burst jitter rather than the clock's rate: no extrapolation.
+_MIN_RATE_SPAN_WALL_S = 0.05
+# Before the program starts, samples the port buffered while nobody read are discarded: a
+# backlog comes in reads of many samples, the live stream in reads of a few. The minimum
+# covers a device that sends its own backlog a little later (the simulator's next chunk).
+_LIVE_SAMPLES_PER_READ = 8
+_STALE_DRAIN_MIN_S = 0.05
+_STALE_DRAIN_MAX_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -129,7 +135,6 @@ class _DeviceClock:
         self.latest_s = 0.0
         self._last_raw = 0
         self._unwrapped = 0
-        self._first_burst: tuple[float, float] | None = None  # (wall_s, device_s)
         self._recent: collections.deque[tuple[float, float]] = collections.deque(
             maxlen=_RECENT_BURSTS)
 
@@ -142,20 +147,18 @@ class _DeviceClock:
         self._last_raw, self._unwrapped = int(sequences[-1]), int(unwrapped[-1])
         t_s = unwrapped / self.sample_rate_hz
         self.latest_s = float(t_s[-1])
-        if self._first_burst is None:
-            self._first_burst = (wall_s, self.latest_s)
         self._recent.append((wall_s, self.latest_s))
         return t_s
 
     def now_s(self, wall_s: float) -> float:
-        """WIMU time at wall_s: the freshest burst, advanced at the measured clock rate."""
-        if self._first_burst is None:
+        """WIMU time at wall_s: the freshest burst, advanced at the clock's recent rate."""
+        if not self._recent:
             return 0.0
-        first_wall_s, first_device_s = self._first_burst
+        oldest_wall_s, oldest_device_s = self._recent[0]
         last_wall_s, last_device_s = self._recent[-1]
-        if last_wall_s - first_wall_s < _MIN_RATE_SPAN_WALL_S:
+        if last_wall_s - oldest_wall_s < _MIN_RATE_SPAN_WALL_S:
             return self.latest_s
-        rate = (last_device_s - first_device_s) / (last_wall_s - first_wall_s)
+        rate = (last_device_s - oldest_device_s) / (last_wall_s - oldest_wall_s)
         return max(device_s + rate * (wall_s - burst_wall_s)
                    for burst_wall_s, device_s in self._recent)
 
@@ -261,6 +264,7 @@ class Capture:
 
     def run(self) -> CaptureResult:
         self._started_wall_s = time.monotonic()
+        self._discard_stale_samples()
         counts = self.base_station.counts
         self._counts_at_start = PacketCounts(counts.accepted, dict(counts.rejected))
         self._clock = _DeviceClock(self.sample_rate_hz)
@@ -290,6 +294,16 @@ class Capture:
                                 packets={"accepted": counts.accepted, "rejected": counts.rejected})
             self._report(final={"outcome": outcome, "reason": reason})
         return CaptureResult(outcome, reason, self._steps_written, self.run_dir, counts)
+
+    def _discard_stale_samples(self) -> None:
+        started_s = time.monotonic()
+        try:
+            while time.monotonic() - started_s < _STALE_DRAIN_MAX_S:
+                live = len(self.base_station.read_samples(0.0)) <= _LIVE_SAMPLES_PER_READ
+                if live and time.monotonic() - started_s >= _STALE_DRAIN_MIN_S:
+                    return
+        except DeviceError:
+            pass  # the sample pump meets it again and ends the run with its reason
 
     def _header(self) -> dict:
         stimulus = self.profile.stimulus
