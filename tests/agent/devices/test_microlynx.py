@@ -200,7 +200,7 @@ def test_unplugged_port_raises_device_unplugged(driver, sim):
     driver.start_program("quick")
     sim.unplug()
     with pytest.raises(DeviceUnplugged, match="went away"):
-        while True:
+        for _ in range(100):  # statuses already buffered come first
             driver.read_status(1.0)
     with pytest.raises(DeviceUnplugged):
         driver.command("PRINT POS")

@@ -7,6 +7,7 @@ import time
 import pytest
 import serial
 
+from agent.devices.interfaces import DeviceError
 from agent.devices.interfaces import TestState as State
 from agent.devices.microlynx import MicroLynx
 from agent.sim.clock import SimClock
@@ -256,7 +257,7 @@ def test_estop_mid_program(driver, sim, motion, clock):
     clock.sleep(motion.arrival_s() - clock.now_s() + 0.5)
     assert motion.state_at(clock.now_s()).rate_dps == pytest.approx(0.0, abs=0.05)
     assert driver.read_status(0.2) is None  # the program has ended
-    with pytest.raises(Exception, match="6003"):
+    with pytest.raises(DeviceError, match="6003"):
         driver.start_program("quick")
     sim.release_estop()
     driver.start_program("quick")
