@@ -5,7 +5,9 @@ reader must parse; a marginal band inside the limits warns of drift before a uni
 
 A limit applies to one calibrated quantity (a `Calibration` column or `result` key, e.g.
 `sensitivity`) of the channels of one sensor kind whose name matches `channel_glob`
-(fnmatch: `gyro_*_440`). Where several limits match a channel, the longest glob wins: it is
+(fnmatch: `gyro_*_440`), in the role the engine gave the channel: `aligned` (its sensing axis
+on the stimulus) or `any` (also the cross-axis channels, whose sensitivity is near zero by
+design, so only quantities like the zero offset are limited for them). Where several limits match a channel, the longest glob wins: it is
 the more specific one (`gyro_x_440` over `gyro_*_440` over `*`).
 
 Outcome of a value v against [low, high] with band b (either bound may be open):
@@ -29,15 +31,17 @@ OUTCOME_SEVERITY = {FAIL: 3, MARGINAL: 2, PASS: 1, NO_LIMIT: 0}
 # The quantities a limit may name, in the order pages show them.
 QUANTITIES = ("zero_offset_lsb", "sensitivity", "nonlinearity_pct_fs", "asymmetry_pct")
 CHANNEL_KIND = {name: kind for name, kind, _unit in CHANNELS}
+ALIGNED, ANY = "aligned", "any"
 
 
 class AcceptanceLimit(Base):
     __tablename__ = "acceptance_limits"
-    __table_args__ = (UniqueConstraint("sensor_kind", "channel_glob", "quantity",
-                                       name="uq_acceptance_limits_kind_glob_quantity"),)
+    __table_args__ = (UniqueConstraint("sensor_kind", "channel_glob", "quantity", "role",
+                                       name="uq_acceptance_limits_kind_glob_quantity_role"),)
     id: Mapped[int] = mapped_column(primary_key=True)
     sensor_kind: Mapped[str] = mapped_column(String(32))  # agent.devices.interfaces kinds
     channel_glob: Mapped[str] = mapped_column(String(32), default="*")
+    role: Mapped[str] = mapped_column(String(16), default=ALIGNED)  # ALIGNED | ANY
     quantity: Mapped[str] = mapped_column(String(32))
     low: Mapped[float | None] = mapped_column(Float)
     high: Mapped[float | None] = mapped_column(Float)
@@ -69,23 +73,28 @@ class LimitSet:
 
     limits: tuple[AcceptanceLimit, ...]
 
-    def find(self, channel: str, quantity: str) -> AcceptanceLimit | None:
+    def find(self, channel: str, quantity: str, role: str = ALIGNED) -> AcceptanceLimit | None:
         kind = CHANNEL_KIND.get(channel)
         matching = [lim for lim in self.limits
                     if lim.sensor_kind == kind and lim.quantity == quantity
+                    and (lim.role == ANY or lim.role == role)
                     and fnmatchcase(channel, lim.channel_glob)]
         return max(matching, key=lambda lim: len(lim.channel_glob), default=None)
 
-    def judge(self, channel: str, quantity: str, value: float | None) -> str:
-        return judge(value, self.find(channel, quantity))
+    def judge(self, channel: str, quantity: str, value: float | None,
+              role: str = ALIGNED) -> str:
+        return judge(value, self.find(channel, quantity, role))
 
-    def judge_values(self, channel: str, values: dict[str, float | None]) -> dict[str, str]:
+    def judge_values(self, channel: str, values: dict[str, float | None],
+                     role: str = ALIGNED) -> dict[str, str]:
         """Outcome per quantity in QUANTITIES that `values` holds."""
-        return {q: self.judge(channel, q, values.get(q)) for q in QUANTITIES if q in values}
+        return {q: self.judge(channel, q, values.get(q), role)
+                for q in QUANTITIES if q in values}
 
 
 def load_limits(session: Session) -> LimitSet:
     return LimitSet(tuple(session.scalars(
         select(AcceptanceLimit).order_by(AcceptanceLimit.sensor_kind,
                                          AcceptanceLimit.channel_glob,
-                                         AcceptanceLimit.quantity))))
+                                         AcceptanceLimit.quantity,
+                                         AcceptanceLimit.role))))

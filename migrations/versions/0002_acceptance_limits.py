@@ -26,23 +26,25 @@ down_revision = "0001"
 branch_labels = None
 depends_on = None
 
-# (sensor_kind, channel_glob, quantity, low, high, units, marginal_band, source)
+# (sensor_kind, channel_glob, role, quantity, low, high, units, marginal_band, source).
+# role "any": also the engine's cross-axis channels; "aligned": only the channel whose
+# sensing axis is on the stimulus (a cross-axis sensitivity is near zero by design).
 SEED = [
-    ("gyroscope", "gyro_*_440", "zero_offset_lsb", 2000.0, 2425.0, "lsb", 50.0,
+    ("gyroscope", "gyro_*_440", "any", "zero_offset_lsb", 2000.0, 2425.0, "lsb", 50.0,
      "datasheet 2211.84 lsb; paper Table II spread 2169-2379 lsb"),
-    ("gyroscope", "gyro_*_440", "sensitivity", 3.347, 4.091, "lsb/(deg/s)", 0.1,
+    ("gyroscope", "gyro_*_440", "aligned", "sensitivity", 3.347, 4.091, "lsb/(deg/s)", 0.1,
      "datasheet 3.719168 lsb/(deg/s) +-10 %"),
-    ("gyroscope", "gyro_*_2000", "zero_offset_lsb", 2000.0, 2425.0, "lsb", 50.0,
+    ("gyroscope", "gyro_*_2000", "any", "zero_offset_lsb", 2000.0, 2425.0, "lsb", 50.0,
      "datasheet 2211.84 lsb (same zero-rate output as the 4.5X output)"),
-    ("gyroscope", "gyro_*_2000", "sensitivity", 0.738, 0.902, "lsb/(deg/s)", 0.02,
+    ("gyroscope", "gyro_*_2000", "aligned", "sensitivity", 0.738, 0.902, "lsb/(deg/s)", 0.02,
      "about 0.82 lsb/(deg/s) +-10 % (inferred from the datasheet)"),
-    ("gyroscope", "*", "nonlinearity_pct_fs", None, 1.0, "%FS", 0.2,
+    ("gyroscope", "*", "aligned", "nonlinearity_pct_fs", None, 1.0, "%FS", 0.2,
      "lab practice: 1 % of full scale"),
-    ("accelerometer", "acc_*", "zero_offset_lsb", -38.0, 38.0, "lsb", 8.0,
+    ("accelerometer", "acc_*", "any", "zero_offset_lsb", -38.0, 38.0, "lsb", 8.0,
      "ADXL345 0 g offset +-150 mg at 256 lsb/g"),
-    ("accelerometer", "acc_*", "sensitivity", 230.0, 282.0, "lsb/g", 8.0,
+    ("accelerometer", "acc_*", "aligned", "sensitivity", 230.0, 282.0, "lsb/g", 8.0,
      "ADXL345 +-2 g 10-bit: 230-282 lsb/g"),
-    ("accelerometer", "*", "nonlinearity_pct_fs", None, 1.0, "%FS", 0.2,
+    ("accelerometer", "*", "aligned", "nonlinearity_pct_fs", None, 1.0, "%FS", 0.2,
      "lab practice: 1 % of full scale"),
 ]
 
@@ -53,6 +55,7 @@ def upgrade() -> None:
         sa.Column("id", sa.Integer(), nullable=False),
         sa.Column("sensor_kind", sa.String(length=32), nullable=False),
         sa.Column("channel_glob", sa.String(length=32), nullable=False),
+        sa.Column("role", sa.String(length=16), nullable=False),
         sa.Column("quantity", sa.String(length=32), nullable=False),
         sa.Column("low", sa.Float(), nullable=True),
         sa.Column("high", sa.Float(), nullable=True),
@@ -60,10 +63,10 @@ def upgrade() -> None:
         sa.Column("marginal_band", sa.Float(), nullable=False),
         sa.Column("source", sa.Text(), nullable=True),
         sa.PrimaryKeyConstraint("id"),
-        sa.UniqueConstraint("sensor_kind", "channel_glob", "quantity",
-                            name="uq_acceptance_limits_kind_glob_quantity"),
+        sa.UniqueConstraint("sensor_kind", "channel_glob", "quantity", "role",
+                            name="uq_acceptance_limits_kind_glob_quantity_role"),
     )
-    keys = ("sensor_kind", "channel_glob", "quantity", "low", "high", "units",
+    keys = ("sensor_kind", "channel_glob", "role", "quantity", "low", "high", "units",
             "marginal_band", "source")
     op.bulk_insert(table, [dict(zip(keys, row)) for row in SEED])
 

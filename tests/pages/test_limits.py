@@ -52,6 +52,15 @@ def test_seeded_limits(limit_set, channel, quantity, value, outcome):
     assert limit_set.judge(channel, quantity, value) == outcome
 
 
+@pytest.mark.parametrize("quantity, value, outcome", [
+    ("zero_offset_lsb", 2211.0, PASS),   # an offset is limited on every channel
+    ("sensitivity", 0.01, NO_LIMIT),     # a cross-axis sensitivity is near zero by design
+])
+def test_cross_axis_channels_are_judged_only_where_a_limit_applies_to_any_role(
+        limit_set, quantity, value, outcome):
+    assert limit_set.judge("gyro_x_440", quantity, value, role="cross-axis") == outcome
+
+
 def test_longest_glob_wins(limit_set):
     assert limit_set.find("gyro_x_440", "sensitivity").channel_glob == "gyro_*_440"
 

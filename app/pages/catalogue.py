@@ -1,0 +1,30 @@
+"""Page queries for the reference pages: profiles and acceptance limits."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from markupsafe import Markup
+from sqlalchemy.orm import Session
+
+from app.models import Profile
+from app.pages import charts
+from app.pages.progress import nominal_duration_s
+from app.services import profiles
+from app.services.limits import AcceptanceLimit, load_limits
+
+
+@dataclass(frozen=True)
+class ProfileView:
+    profile: Profile
+    duration_s: float
+    figure_json: Markup
+
+
+def profile_views(session: Session) -> list[ProfileView]:
+    return [ProfileView(p, nominal_duration_s(p.steps),
+                        charts.figure_json(charts.profile_staircase(p.steps)))
+            for p in profiles.list_profiles(session)]
+
+
+def limit_rows(session: Session) -> list[AcceptanceLimit]:
+    return list(load_limits(session).limits)

@@ -1,0 +1,187 @@
+"""Plotly figures for the pages, built on the server and drawn by the vendored plotly.js.
+
+Each builder returns a `go.Figure`; `figure_json` makes it safe to embed in a page. Colours
+match static/css/wimucal.css, and pass/marginal/fail markers differ in shape as well as colour.
+"""
+from __future__ import annotations
+
+import plotly.graph_objects as go
+from markupsafe import Markup
+
+from app.pages.progress import step_durations_s
+
+INK, SOFT, ACCENT = "#0b0f14", "#2e3a46", "#0b4f9c"
+OUTCOME_STYLE = {  # outcome -> (colour, marker symbol)
+    "pass": ("#0a6b2d", "circle"), "marginal": ("#b36b00", "diamond"),
+    "fail": ("#a1120b", "x"), "none": (SOFT, "circle-open"),
+}
+FAIL_BAND, MARGINAL_BAND = "rgba(161,18,11,0.10)", "rgba(240,180,0,0.22)"
+
+
+def _layout(x_title: str, y_title: str, **extra) -> dict:
+    return dict(
+        font=dict(family="DejaVu Sans, Arial, sans-serif", size=16, color=INK),
+        margin=dict(l=80, r=20, t=20, b=60), paper_bgcolor="#ffffff", plot_bgcolor="#ffffff",
+        xaxis=dict(title=dict(text=x_title), gridcolor="#d5dbe1", zerolinecolor="#8795a3",
+                   linecolor=INK, ticks="outside"),
+        yaxis=dict(title=dict(text=y_title), gridcolor="#d5dbe1", zerolinecolor="#8795a3",
+                   linecolor=INK, ticks="outside"),
+        legend=dict(orientation="h", y=1.02, yanchor="bottom", x=0),
+        **extra)
+
+
+def figure_json(figure: go.Figure) -> Markup:
+    """The figure as JSON for a <script type="application/json"> block.
+
+    '<', '>' and '&' are escaped so no value (a comment, a serial) can close the script.
+    """
+    text = figure.to_json()
+    return Markup(text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026"))
+
+
+def staircase_points(steps: list[dict]) -> tuple[list[float], list[float]]:
+    """(time s, commanded rate deg/s) corners of the nominal rate-versus-time staircase."""
+    times_s, rates_dps, t_s = [0.0], [0.0], 0.0
+    for step, duration_s in zip(steps, step_durations_s(steps)):
+        t_s += duration_s - step["dwell_s"]
+        times_s.append(t_s)
+        rates_dps.append(step["commanded_rate_dps"])
+        t_s += step["dwell_s"]
+        times_s.append(t_s)
+        rates_dps.append(step["commanded_rate_dps"])
+    return times_s, rates_dps
+
+
+def profile_staircase(steps: list[dict]) -> go.Figure:
+    times_s, rates_dps = staircase_points(steps)
+    figure = go.Figure(layout=_layout("time (s)", "table rate (deg/s)", showlegend=False))
+    figure.add_scatter(x=times_s, y=rates_dps, mode="lines", line=dict(color=ACCENT, width=3),
+                       name="nominal table rate")
+    return figure
+
+
+def _limit_shapes(figure: go.Figure, low: float | None, high: float | None,
+                  band: float) -> None:
+    """Shade the marginal band inside each bound and draw the bound itself."""
+    for bound, inward in ((low, +1), (high, -1)):
+        if bound is None:
+            continue
+        figure.add_hline(y=bound, line=dict(color="#a1120b", width=2, dash="dash"))
+        if band:
+            figure.add_hrect(y0=bound, y1=bound + inward * band, fillcolor=MARGINAL_BAND,
+                             line_width=0, layer="below")
+
+
+def trend(points: list[dict], y_title: str, limit) -> go.Figure:
+    """One quantity of one channel across a unit's calibrations.
+
+    `points`: {"at": datetime, "value", "stderr", "outcome", "label"}, oldest first; `limit`:
+    an AcceptanceLimit or None.
+    """
+    figure = go.Figure(layout=_layout("calibrated at", y_title, showlegend=False))
+    if limit is not None:
+        _limit_shapes(figure, limit.low, limit.high, limit.marginal_band)
+    figure.add_scatter(
+        x=[p["at"] for p in points], y=[p["value"] for p in points], mode="lines+markers",
+        error_y=dict(type="data", array=[p["stderr"] or 0 for p in points], color=SOFT),
+        line=dict(color=SOFT, width=1),
+        marker=dict(size=14, color=[OUTCOME_STYLE[p["outcome"]][0] for p in points],
+                    symbol=[OUTCOME_STYLE[p["outcome"]][1] for p in points],
+                    line=dict(color=INK, width=1)),
+        text=[p["label"] for p in points], hovertemplate="%{text}<br>%{y}<extra></extra>")
+    return figure
+
+
+
+def live_rate() -> go.Figure:
+    """Commanded and reported table rate against run time; the live stream extends both."""
+    figure = go.Figure(layout=_layout("run time (s)", "table rate (deg/s)"))
+    figure.add_scatter(x=[], y=[], mode="lines", name="commanded",
+                       line=dict(color=SOFT, width=2, dash="dash", shape="hv"))
+    figure.add_scatter(x=[], y=[], mode="lines", name="reported by the controller",
+                       line=dict(color=ACCENT, width=3))
+    return figure
+
+
+TRACE_COLOURS = (ACCENT, "#8a3ffc", "#0a6b2d")
+
+
+def live_sensor(channels: list[str], t_s: list[float], codes: dict[int, list[int]]) -> go.Figure:
+    """Raw codes of the watched channels, one trace each, as the steps arrive."""
+    figure = go.Figure(layout=_layout("sample time (s)", "raw code (lsb)"))
+    for i, name in enumerate(channels):
+        figure.add_scatter(x=t_s, y=codes.get(i, []), mode="markers", name=name,
+                           marker=dict(size=4, color=TRACE_COLOURS[i % len(TRACE_COLOURS)]))
+    return figure
+
+
+def step_means(points: list[tuple[float, float | None, float | None]],
+               channel: str) -> go.Figure:
+    """(commanded rate, mean, std) of each completed step: the response taking shape."""
+    figure = go.Figure(layout=_layout("commanded table rate (deg/s)",
+                                      f"{channel} step mean (lsb)", showlegend=False))
+    figure.add_scatter(x=[p[0] for p in points], y=[p[1] for p in points], mode="markers",
+                       error_y=dict(type="data", array=[p[2] or 0 for p in points],
+                                    color=SOFT, thickness=2),
+                       marker=dict(size=11, color=ACCENT, line=dict(color=INK, width=1)),
+                       name="step mean ± std")
+    return figure
+
+
+def _split_steps(result: dict) -> tuple[list[dict], list[dict]]:
+    steps = result.get("steps") or []
+    return [s for s in steps if s.get("used")], [s for s in steps if not s.get("used")]
+
+
+def _stimulus_title(result: dict) -> str:
+    unit = result.get("unit", "")
+    return {"rate": f"table rate (stimulus, {unit})",
+            "centripetal": f"centripetal acceleration (stimulus, {unit})"}.get(
+                result.get("stimulus"), f"stimulus ({unit})")
+
+
+def response_curve(result: dict) -> go.Figure:
+    """Step means against stimulus, the fitted line over the linear range, excluded steps."""
+    used, excluded = _split_steps(result)
+    figure = go.Figure(layout=_layout(_stimulus_title(result), "step mean (lsb)"))
+    low, high = result.get("range_min"), result.get("range_max")
+    if low is not None and high is not None:
+        figure.add_vrect(x0=low, x1=high, fillcolor="rgba(11,79,156,0.08)", line_width=0,
+                         layer="below", annotation_text="linear range",
+                         annotation_position="top left")
+    figure.add_scatter(x=[s["stimulus"] for s in used], y=[s["mean_lsb"] for s in used],
+                       mode="markers", name="used in the fit",
+                       error_y=dict(type="data", array=[s.get("std_lsb") or 0 for s in used],
+                                    color=SOFT),
+                       marker=dict(size=10, color=ACCENT, line=dict(color=INK, width=1)))
+    if excluded:
+        figure.add_scatter(
+            x=[s["stimulus"] for s in excluded], y=[s["mean_lsb"] for s in excluded],
+            mode="markers", name="excluded",
+            marker=dict(size=13, symbol="x", color="#a1120b"),
+            text=[f"step {s['index']}: {s.get('excluded_reason') or 'excluded'}"
+                  for s in excluded], hovertemplate="%{text}<extra></extra>")
+    offset, sensitivity = result.get("zero_offset_lsb"), result.get("sensitivity")
+    if None not in (low, high, offset, sensitivity):
+        figure.add_scatter(x=[low, high], y=[offset + sensitivity * low,
+                                             offset + sensitivity * high],
+                           mode="lines", name="weighted least-squares fit",
+                           line=dict(color=INK, width=2))
+    return figure
+
+
+def residuals(result: dict) -> go.Figure:
+    """Step mean minus the fitted line, for every step (excluded ones marked)."""
+    used, excluded = _split_steps(result)
+    figure = go.Figure(layout=_layout(_stimulus_title(result), "residual (lsb)"))
+    figure.add_hline(y=0, line=dict(color=INK, width=1))
+    figure.add_scatter(x=[s["stimulus"] for s in used], y=[s["residual_lsb"] for s in used],
+                       mode="markers", name="used in the fit",
+                       error_y=dict(type="data", array=[s.get("stderr_lsb") or 0 for s in used],
+                                    color=SOFT),
+                       marker=dict(size=10, color=ACCENT, line=dict(color=INK, width=1)))
+    if excluded:
+        figure.add_scatter(x=[s["stimulus"] for s in excluded],
+                           y=[s["residual_lsb"] for s in excluded], mode="markers",
+                           name="excluded", marker=dict(size=13, symbol="x", color="#a1120b"))
+    return figure

@@ -1,0 +1,84 @@
+"""Page query for a unit: every run and calibration, trends with limits, and which is current."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from markupsafe import Markup
+from sqlalchemy.orm import Session
+
+from app.models import Device, Run
+from app.pages import charts
+from app.pages.outcomes import (JudgedCalibration, judge_calibration, latest_versions, role,
+                                run_outcome)
+from app.services import NotFound, calibrations, devices
+from app.services.limits import LimitSet, load_limits
+
+TREND_QUANTITIES = (("zero_offset_lsb", "zero_offset_stderr", "zero offset (lsb)"),
+                    ("sensitivity", "sensitivity_stderr", "sensitivity (lsb per unit)"))
+
+
+@dataclass
+class RunRow:
+    run: Run
+    outcome: str
+    calibrations: list[JudgedCalibration]   # every version, by channel then version
+
+
+@dataclass
+class DevicePage:
+    device: Device
+    runs: list[RunRow]
+    current_ids: set[int]
+    current: list[JudgedCalibration]          # the approved values in force, by channel
+    channels: list[str]
+    channel: str | None
+    trend_figures: list[tuple[str, str, Markup]] = field(default_factory=list)  # id, title, json
+
+
+def _trend_points(runs: list[Run], channel: str, value_key: str, stderr_key: str,
+                  limit_set: LimitSet) -> list[dict]:
+    """The newest version of `channel` from each run, oldest run first."""
+    points = []
+    for run in sorted(runs, key=lambda r: (r.created_at, r.id)):
+        for calibration in latest_versions(run.calibrations):
+            if calibration.channel != channel:
+                continue
+            value = getattr(calibration, value_key)
+            points.append({
+                "at": calibration.created_at, "value": value,
+                "stderr": getattr(calibration, stderr_key),
+                "outcome": limit_set.judge(channel, value_key, value, role(calibration)),
+                "label": f"run {run.id} v{calibration.version} · {calibration.qa_state}"})
+    return points
+
+
+def _current_ids(session: Session, serial: str) -> set[int]:
+    try:
+        return {c.id for c in calibrations.current_for_device(session, serial)[1]}
+    except NotFound:
+        return set()
+
+
+def device_page(session: Session, serial: str, channel: str | None) -> DevicePage:
+    """Raises NotFound for a serial never tested (or Invalid for a malformed one)."""
+    device, runs = devices.device_history(session, serial)
+    limit_set = load_limits(session)
+    rows = [RunRow(run, run_outcome(run, limit_set),
+                   [judge_calibration(c, limit_set) for c in run.calibrations]) for run in runs]
+    aligned_first = sorted({(role(c) != "aligned", c.channel) for run in runs
+                            for c in run.calibrations})
+    channels = list(dict.fromkeys(name for _, name in aligned_first))
+    chosen = channel if channel in channels else (channels[0] if channels else None)
+    current_ids = _current_ids(session, device.serial)
+    current = sorted((j for row in rows for j in row.calibrations
+                      if j.calibration.id in current_ids), key=lambda j: j.calibration.channel)
+    page = DevicePage(device, rows, current_ids, current, channels, chosen)
+    if chosen:
+        chosen_role = next(role(c) for run in runs for c in run.calibrations
+                           if c.channel == chosen)
+        for value_key, stderr_key, title in TREND_QUANTITIES:
+            figure = charts.trend(_trend_points(runs, chosen, value_key, stderr_key, limit_set),
+                                  title, limit_set.find(chosen, value_key, chosen_role))
+            page.trend_figures.append((f"trend-{value_key}", title, charts.figure_json(figure)))
+    return page
+

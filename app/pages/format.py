@@ -1,0 +1,46 @@
+"""How numbers, times and durations are written on the pages (Jinja2 filters)."""
+from __future__ import annotations
+
+import math
+from datetime import datetime, timezone
+
+MISSING = "\u2014"  # an em dash: visibly "no value", never mistaken for zero
+# Uncertainties are quoted to two significant figures, and the value to the same decimal place.
+UNCERTAINTY_SIGNIFICANT_FIGURES = 2
+
+
+def _decimals_for(uncertainty: float) -> int:
+    exponent = math.floor(math.log10(abs(uncertainty)))
+    return max(0, UNCERTAINTY_SIGNIFICANT_FIGURES - 1 - exponent)
+
+
+def num(value: float | None, decimals: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return MISSING
+    return f"{value:,.{decimals}f}".replace(",", "\u2009")  # thin space groups thousands
+
+
+def plus_minus(value: float | None, uncertainty: float | None, decimals: int = 4) -> str:
+    """'2211.27 ± 0.34': the value rounded where its uncertainty's second figure falls."""
+    if value is None:
+        return MISSING
+    if uncertainty is None or not math.isfinite(uncertainty) or uncertainty == 0:
+        return num(value, decimals)
+    places = _decimals_for(uncertainty)
+    return f"{num(value, places)} \u00b1 {num(uncertainty, places)}"
+
+
+def when(moment: datetime | None) -> str:
+    if moment is None:
+        return MISSING
+    if moment.tzinfo is None:  # SQLite hands back naive datetimes; they were stored in UTC
+        moment = moment.replace(tzinfo=timezone.utc)
+    return moment.astimezone(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+
+
+def duration(seconds: float | None) -> str:
+    if seconds is None:
+        return MISSING
+    seconds = max(0, round(seconds))
+    minutes, secs = divmod(seconds, 60)
+    return f"{minutes} min {secs:02d} s" if minutes else f"{secs} s"

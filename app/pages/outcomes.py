@@ -1,0 +1,55 @@
+"""Pass / marginal / fail of calibrations and runs, from the structured limits.
+
+A run's outcome keeps a turntable fault or an operator abort apart from a bad unit, so yield
+figures stay honest: "aborted" and "error" are outcomes of their own, never "fail".
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from app.models import Calibration, Run
+from app.services.limits import ALIGNED, NO_LIMIT, QUANTITIES, LimitSet, worst
+
+
+def role(calibration: Calibration) -> str:
+    """"aligned" or "cross-axis", as the engine decided for the channel."""
+    return calibration.result.get("role") or ALIGNED
+
+
+def calibration_values(calibration: Calibration) -> dict[str, float | None]:
+    values = {q: getattr(calibration, q, None) for q in QUANTITIES}
+    values["asymmetry_pct"] = calibration.result.get("asymmetry_pct")
+    return values
+
+
+@dataclass(frozen=True)
+class JudgedCalibration:
+    calibration: Calibration
+    outcomes: dict[str, str]   # quantity -> outcome
+
+    @property
+    def outcome(self) -> str:
+        return worst(self.outcomes.values())
+
+
+def judge_calibration(calibration: Calibration, limit_set: LimitSet) -> JudgedCalibration:
+    return JudgedCalibration(calibration, limit_set.judge_values(
+        calibration.channel, calibration_values(calibration), role(calibration)))
+
+
+def latest_versions(calibrations: list[Calibration]) -> list[Calibration]:
+    """The newest version of each channel, by channel name."""
+    latest: dict[str, Calibration] = {}
+    for calibration in calibrations:
+        if calibration.channel not in latest or \
+                calibration.version > latest[calibration.channel].version:
+            latest[calibration.channel] = calibration
+    return [latest[channel] for channel in sorted(latest)]
+
+
+def run_outcome(run: Run, limit_set: LimitSet) -> str:
+    """queued | running | aborted | error | pass | marginal | fail | none (nothing judged)."""
+    if run.status != "completed":
+        return run.status
+    judged = [judge_calibration(c, limit_set).outcome for c in latest_versions(run.calibrations)]
+    return worst(judged) if judged else NO_LIMIT

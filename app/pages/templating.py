@@ -1,0 +1,44 @@
+"""The Jinja2 environment (autoescape on) and `render`, which serves a page or its fragment.
+
+One URL serves both: a plain request gets the page, an htmx request (HX-Request header) gets
+only the fragment the page includes, so there is one template per piece of HTML.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from fastapi import Request
+from fastapi.templating import Jinja2Templates
+from jinja2 import Environment, FileSystemLoader, StrictUndefined
+
+from app.pages import format as fmt
+
+TEMPLATES_DIR = Path(__file__).resolve().parents[2] / "templates"
+STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
+
+# StrictUndefined: a misspelt variable fails the test that renders it instead of printing "".
+environment = Environment(loader=FileSystemLoader(TEMPLATES_DIR), autoescape=True,
+                          undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+environment.filters.update(num=fmt.num, pm=fmt.plus_minus, when=fmt.when,
+                           duration=fmt.duration)
+templates = Jinja2Templates(env=environment)
+
+
+def is_htmx(request: Request) -> bool:
+    # A boosted link wants the whole page; only a targeted htmx request wants a fragment.
+    return (request.headers.get("HX-Request") == "true"
+            and request.headers.get("HX-Boosted") != "true")
+
+
+def render(request: Request, page: str, context: dict[str, Any], *,
+           fragment: str | None = None, status_code: int = 200, headers=None):
+    """The page, or `fragment` for an htmx request (when the page has one)."""
+    name = fragment if fragment and is_htmx(request) else page
+    return templates.TemplateResponse(request, name, context, status_code=status_code,
+                                      headers=headers)
+
+
+def render_fragment(name: str, **context: Any) -> str:
+    """A fragment as a string, for the live stream (no request object there)."""
+    return environment.get_template(name).render(**context)
