@@ -1,4 +1,7 @@
-"""Builds the FastAPI app from Settings: database (migrated), station hub, routers, errors."""
+"""Builds the FastAPI app from Settings: database (migrated), station hub, routers, errors.
+
+Routers: the REST API (/api/v1), the agents' websocket (/agent/ws), the browser pages (/).
+"""
 from __future__ import annotations
 
 from contextlib import asynccontextmanager
@@ -11,7 +14,7 @@ from app.routes.api import api_router
 from app.services import ServiceError, profiles, stations
 from app.settings import Settings
 
-from app.routes import agent_ws
+from app.routes import agent_ws, pages
 from app.services.station_hub import StationHub
 
 OPENAPI_TAGS = [
@@ -58,4 +61,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(ServiceError, _service_error)
     app.include_router(api_router)
     app.include_router(agent_ws.router)
+    app.include_router(pages.router)
     return app

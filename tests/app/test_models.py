@@ -146,12 +146,13 @@ def test_current_for_device_takes_newest_approved_aligned(session, completed_run
     assert {c.channel for c in current} == {"gyro_z_440", "gyro_z_2000"}
 
 
-def test_sqlite_has_wal_and_foreign_keys(engine):
-    if engine.dialect.name != "sqlite":
-        pytest.skip("SQLite pragmas")
+def test_sqlite_has_wal_and_foreign_keys(tmp_path):
+    from app.db import make_engine
+    engine = make_engine(f"sqlite:///{tmp_path / 'pragmas.db'}")
     with engine.connect() as connection:
         assert connection.execute(text("PRAGMA journal_mode")).scalar() == "wal"
         assert connection.execute(text("PRAGMA foreign_keys")).scalar() == 1
+    engine.dispose()
 
 
 def test_provisioned_station_token_from_settings(settings, database_url):
