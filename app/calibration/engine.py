@@ -68,6 +68,7 @@ class ChannelCalibration:
     noise: dict | None
     radius: dict | None
     sample_rate_hz: float
+    range_from_channel: str | None = None   # set when the range was borrowed (see below)
     cross_axis_pct: dict | None = None
     gain_ratio_440_2000: dict | None = None
     model: dict = field(default_factory=lambda: dict(MODEL))
@@ -149,15 +150,30 @@ def step_table(run: RunData, x: np.ndarray, stats: list[StepStats], fit: LineFit
             for i, (step, s) in enumerate(zip(run.steps, stats))]
 
 
+def borrowed_range(stats: list[StepStats], reference: ChannelCalibration) -> LinearRange:
+    """The reference channel's linear range, for a channel whose own response is too small
+    to find one (a cross-axis output under the slope rule: its local slopes are all noise)."""
+    used = np.array([s["used"] for s in reference.steps])
+    linear = LinearRange(in_range=used & np.array([not s.saturated for s in stats]))
+    for i in np.flatnonzero(~linear.in_range):
+        linear.excluded[int(i)] = ("saturated" if stats[i].saturated
+                                   else f"outside the linear range of {reference.channel}")
+    return linear
+
+
 def calibrate_channel(run: RunData, name: str, x: np.ndarray, *, method: str = "robust",
-                      threshold: float | None = None,
-                      radius_tolerance_m: float | None = None) -> ChannelCalibration:
-    """One channel of a run, given the steps' stimuli x (see run_stimuli)."""
+                      threshold: float | None = None, radius_tolerance_m: float | None = None,
+                      range_of: ChannelCalibration | None = None) -> ChannelCalibration:
+    """One channel of a run, given the steps' stimuli x (see run_stimuli).
+
+    range_of: take the linear range from that channel's calibration instead of finding one.
+    """
     column = run.channel_index(name)
     channel = run.channels[column]
     codes = [s.codes[:, column] for s in run.steps]
     stats = step_statistics(codes)
-    linear = find_linear_range(x, stats, method, threshold)
+    linear = (borrowed_range(stats, range_of) if range_of is not None
+              else find_linear_range(x, stats, method, threshold))
     used = linear.in_range
     if used.sum() < MIN_STEPS or np.unique(x[used]).size < 2:
         raise CalibrationError(
@@ -206,7 +222,8 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, *, method: str = "
         steps_excluded=[{"index": run.steps[i].index, "reason": reason}
                         for i, reason in sorted(linear.excluded.items())],
         steps=step_table(run, x, stats, fit, linear), bias=bias, noise=noise, radius=radius,
-        sample_rate_hz=sample_rate_hz)
+        sample_rate_hz=sample_rate_hz,
+        range_from_channel=range_of.channel if range_of is not None else None)
 
 
 def aligned_axis(run: RunData, calibrations: list[ChannelCalibration], family: str) -> str:
@@ -255,17 +272,35 @@ def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | No
         raise CalibrationError(f"method {method!r}: expected one of {', '.join(METHODS)}")
     x = run_stimuli(run)
     kind = STIMULUS_KIND[run.header["stimulus"]]
-    if channels is None:
-        channels = [c.name for c in run.channels if c.kind == kind]
-    for name in channels:
+    for name in channels or []:
         found = run.channels[run.channel_index(name)]
         if found.kind != kind:
             raise CalibrationError(
                 f"{run.path / 'run.json'}: channel {name} is a {found.kind}; a "
                 f"{run.header['stimulus']} run calibrates {kind} channels "
                 f"({STIMULUS_UNIT[run.header['stimulus']]})")
-    calibrations = [calibrate_channel(run, name, x, method=method, threshold=threshold,
-                                      radius_tolerance_m=radius_tolerance_m)
-                    for name in channels]
+    if channels is None:
+        channels = [c.name for c in run.channels if c.kind == kind]
+    calibrations, unresolved = [], {}
+    for name in channels:
+        try:
+            calibrations.append(calibrate_channel(run, name, x, method=method, threshold=threshold,
+                                                  radius_tolerance_m=radius_tolerance_m))
+        except CalibrationError as exc:
+            unresolved[name] = exc
+    # A channel without a range of its own (a cross-axis output is all noise to the slope
+    # rule) is fitted over the range of its family's aligned channel, if that one was found.
+    for name, error in unresolved.items():
+        family = channel_axis_family(name)[1]
+        members = [c for c in calibrations if channel_axis_family(c.channel)[1] == family]
+        axis = aligned_axis(run, members, family) if members else None
+        reference = next((c for c in members if channel_axis_family(c.channel)[0] == axis), None)
+        if reference is None:
+            raise error
+        calibrations.append(calibrate_channel(run, name, x, method=method, threshold=threshold,
+                                              radius_tolerance_m=radius_tolerance_m,
+                                              range_of=reference))
+    order = {name: i for i, name in enumerate(channels)}
+    calibrations.sort(key=lambda c: order[c.channel])
     compare_channels(run, calibrations)
     return calibrations

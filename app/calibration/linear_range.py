@@ -101,11 +101,28 @@ def robust_linear_range(x: np.ndarray, y: np.ndarray, sigma: np.ndarray, saturat
                 sides[direction] = after + direction
             else:
                 del sides[direction]
+    _extend_against_final_line(order, members, x, y, sigma, saturated, z_sigma, allowance_lsb)
     result.in_range[list(members)] = True
     for i in range(n):
         if not result.in_range[i] and i not in result.excluded:
             result.excluded[i] = OUTSIDE
     return result
+
+
+def _extend_against_final_line(order, members, x, y, sigma, saturated, z_sigma, allowance_lsb):
+    """Growth judged each step against the line known then; re-test the first step past each
+    end against the whole range's line, so the ends do not depend on the order of growth."""
+    grown = True
+    while grown:
+        grown = False
+        fit = wls_line(x[list(members)], y[list(members)], sigma[list(members)])
+        positions = [order.index(i) for i in members]
+        for k in (max(positions) + 1, min(positions) - 1):
+            if (0 <= k < len(order) and not saturated[order[k]]
+                    and _on_line(fit, x[order[k]], y[order[k]], sigma[order[k]], z_sigma,
+                                 allowance_lsb)):
+                members.add(order[k])
+                grown = True
 
 
 def slope_threshold_range(x: np.ndarray, y: np.ndarray, usable: np.ndarray,

@@ -27,8 +27,9 @@ RAIL_MIN_TRAVEL_LSB = 64
 # judged when the typical spread resolves it (above twice the rounding spread).
 COLLAPSED_SPREAD = 0.25
 ROUNDING_STD_LSB = 12 ** -0.5
-# Harmonics summed in the rounding error of a step mean (the 4th is below 1e-4 of the 1st).
-ROUNDING_HARMONICS = 4
+# Harmonics summed in the rounding error of a step mean: a noiseless output needs many (the
+# tail after k terms is about 1 / (2 pi^2 k)), a dithered one only the first.
+ROUNDING_HARMONICS = 200
 
 
 @dataclass(frozen=True)

@@ -12,10 +12,10 @@ Truth, per unit, computed exactly from the parameters (not from samples):
   Gaussian over codes;
 - the true linear range: the robust rule run on those noise-free means with the true
   standard errors;
-- the true offset and sensitivity: the WLS line through the noise-free means over the steps
-  the calibration reports as its linear range (the IEEE definition applied to the true
-  response over the stated range); the Cramer-Rao bound is that fit's covariance with the
-  true sigmas. The same figures against the line over the *true* range, and against the
+- the true offset and sensitivity: the engine's WLS line (its range, its weights) through
+  the noise-free means, i.e. the IEEE definition applied to the true response over the
+  stated range; the Cramer-Rao bound is the WLS covariance over that range with the true
+  sigmas. The same figures against the line over the *true* range, and against the
   model's own tangent b and S, are reported beside them: they add the cubic's bias.
 """
 from __future__ import annotations
@@ -81,23 +81,24 @@ def simulate_run(truth: UnitTruth, seed: int) -> tuple[RunData, np.ndarray]:
     """A rate run at RATES_DPS; also returns the true input of CHANNEL at each step."""
     model = SensorModel(truth, SAMPLE_RATE_HZ, seed=seed)
     glitch_rng = np.random.default_rng([seed, 2])
-    mount = Mount.parse("+z")
-    n = SAMPLES_PER_STEP
-    steps, inputs, t0 = [], [], 0.0
-    for index, rate in enumerate(RATES_DPS):
-        t_s = t0 + np.arange(n) / SAMPLE_RATE_HZ
-        omega, force, field = kinematics(mount, 0.0, 0.0, np.zeros(n), np.full(n, rate),
-                                         np.zeros(n))
-        codes = model.sample(t_s, omega, force, field, np.full(n, 25.0)).astype(np.int64)
-        hit = glitch_rng.random(n) < GLITCH_P
-        codes[hit, COLUMN] = glitch_rng.integers(0, RAIL_MAX_CODE + 1, hit.sum())
-        inputs.append(model.channel_inputs(omega[:1], force[:1], field[:1], [25.0])[0, COLUMN])
-        steps.append(StepData(index, float(rate), t_s, np.full(n, rate), codes))
-        t0 = t_s[-1] + 1.0
+    n, count = SAMPLES_PER_STEP, RATES_DPS.size
+    # Steps one second apart (the ramp), all sampled in one call: one sample() per run is fast.
+    t_s = (np.arange(count)[:, None] * (n / SAMPLE_RATE_HZ + 1.0)
+           + np.arange(n)[None, :] / SAMPLE_RATE_HZ).ravel()
+    rate_dps = np.repeat(RATES_DPS, n)
+    omega, force, field = kinematics(Mount.parse("+z"), 0.0, 0.0, np.zeros(t_s.size), rate_dps,
+                                     np.zeros(t_s.size))
+    codes = model.sample(t_s, omega, force, field, np.full(t_s.size, 25.0)).astype(np.int64)
+    hit = glitch_rng.random(t_s.size) < GLITCH_P
+    codes[hit, COLUMN] = glitch_rng.integers(0, RAIL_MAX_CODE + 1, hit.sum())
+    inputs = model.channel_inputs(omega[::n], force[::n], field[::n], np.full(count, 25.0))
+    steps = [StepData(i, float(RATES_DPS[i]), t_s[i * n:(i + 1) * n], rate_dps[i * n:(i + 1) * n],
+                      codes[i * n:(i + 1) * n]) for i in range(count)]
     header = {"stimulus": "rate", "sample_rate_hz": SAMPLE_RATE_HZ, "aligned_axis": "z",
               "aligned_sign": 1, "radius_m": None, "centripetal_sign": None,
               "device_serial": truth.serial}
-    return RunData(Path("montecarlo"), header, [Channel(*c) for c in CHANNELS], steps), np.array(inputs)
+    run = RunData(Path("montecarlo"), header, [Channel(*c) for c in CHANNELS], steps)
+    return run, inputs[:, COLUMN]
 
 
 def _normal_cdf(z: np.ndarray) -> np.ndarray:
@@ -154,14 +155,18 @@ def run_unit(seed: int, methods=("robust", "slope")) -> list[UnitResult]:
         cal = calibrate_run(run, method=method, channels=[CHANNEL])[0]
         used = np.array([s["used"] for s in cal.steps])
         low, high = _end_offsets(used, true_range)
-        true_fit = wls_line(RATES_DPS[used], true_mean[used], true_sigma[used])
+        # The engine's range and weights on the noise-free means: with a cubic inside the range
+        # the best line depends on the weights, and the weights' own noise is not white noise
+        # of the means. The bound itself uses the true sigmas.
+        stderr = np.array([s["stderr_lsb"] for s in cal.steps])
+        true_fit = wls_line(RATES_DPS[used], true_mean[used], stderr[used])
+        crb = wls_line(RATES_DPS[used], true_mean[used], true_sigma[used]).covariance
         results.append(UnitResult(
             seed=seed, method=method,
             offset_error_lsb=cal.zero_offset_lsb - true_fit.offset_lsb,
             sensitivity_error=cal.sensitivity - true_fit.sensitivity,
             offset_stderr=cal.zero_offset_stderr, sensitivity_stderr=cal.sensitivity_stderr,
-            offset_crb=float(true_fit.covariance[0, 0]),
-            sensitivity_crb=float(true_fit.covariance[1, 1]),
+            offset_crb=float(crb[0, 0]), sensitivity_crb=float(crb[1, 1]),
             offset_error_true_range_lsb=cal.zero_offset_lsb - range_fit.offset_lsb,
             sensitivity_error_true_range=cal.sensitivity - range_fit.sensitivity,
             offset_crb_true_range=float(range_fit.covariance[0, 0]),
