@@ -75,29 +75,33 @@ def _limit_shapes(figure: go.Figure, low: float | None, high: float | None,
 def trend(points: list[dict], y_title: str, limit) -> go.Figure:
     """One quantity of one channel across a unit's calibrations.
 
-    `points`: {"at": datetime, "value", "stderr", "outcome", "label"}, oldest first; `limit`:
-    an AcceptanceLimit or None.
+    `points`: {"at": datetime, "run": "run 12", "value", "stderr", "outcome", "label"}, oldest
+    first; `limit`: an AcceptanceLimit or None. The x axis is the sequence of runs (the date
+    is in the hover text): calibrations minutes or months apart read equally well.
     """
-    figure = go.Figure(layout=_layout("calibrated at", y_title, showlegend=False))
+    figure = go.Figure(layout=_layout("run, oldest first", y_title, showlegend=False))
+    figure.update_xaxes(type="category")
     if limit is not None:
         _limit_shapes(figure, limit.low, limit.high, limit.marginal_band)
     figure.add_scatter(
-        x=[p["at"] for p in points], y=[p["value"] for p in points], mode="lines+markers",
+        x=[p["run"] for p in points], y=[p["value"] for p in points], mode="lines+markers",
         error_y=dict(type="data", array=[p["stderr"] or 0 for p in points], color=SOFT),
         line=dict(color=SOFT, width=1),
         marker=dict(size=14, color=[OUTCOME_STYLE[p["outcome"]][0] for p in points],
                     symbol=[OUTCOME_STYLE[p["outcome"]][1] for p in points],
                     line=dict(color=INK, width=1)),
-        text=[p["label"] for p in points], hovertemplate="%{text}<br>%{y}<extra></extra>")
+        text=[f"{p['label']} · {p['at']:%Y-%m-%d %H:%M}" for p in points],
+        hovertemplate="%{text}<br>%{y}<extra></extra>")
     return figure
 
 
 
 def live_rate() -> go.Figure:
-    """Commanded and reported table rate against run time; the live stream extends both."""
-    figure = go.Figure(layout=_layout("run time (s)", "table rate (deg/s)"))
-    figure.add_scatter(x=[], y=[], mode="lines", name="commanded",
-                       line=dict(color=SOFT, width=2, dash="dash", shape="hv"))
+    """The table rate the controller reports against run time: the staircase as it is run.
+
+    The live stream extends it from each status; a page opened mid-run starts from then.
+    """
+    figure = go.Figure(layout=_layout("run time (s)", "table rate (deg/s)", showlegend=False))
     figure.add_scatter(x=[], y=[], mode="lines", name="reported by the controller",
                        line=dict(color=ACCENT, width=3))
     return figure

@@ -8,8 +8,8 @@ from sqlalchemy.orm import Session
 
 from app.models import Device, Run
 from app.pages import charts
-from app.pages.outcomes import (JudgedCalibration, judge_calibration, latest_versions, role,
-                                run_outcome)
+from app.pages.outcomes import (JudgedCalibration, display_order, judge_calibration,
+                                latest_versions, role, run_outcome)
 from app.services import NotFound, calibrations, devices
 from app.services.limits import LimitSet, load_limits
 
@@ -45,7 +45,7 @@ def _trend_points(runs: list[Run], channel: str, value_key: str, stderr_key: str
                 continue
             value = getattr(calibration, value_key)
             points.append({
-                "at": calibration.created_at, "value": value,
+                "at": calibration.created_at, "run": f"run {run.id}", "value": value,
                 "stderr": getattr(calibration, stderr_key),
                 "outcome": limit_set.judge(channel, value_key, value, role(calibration)),
                 "label": f"run {run.id} v{calibration.version} · {calibration.qa_state}"})
@@ -64,10 +64,11 @@ def device_page(session: Session, serial: str, channel: str | None) -> DevicePag
     device, runs = devices.device_history(session, serial)
     limit_set = load_limits(session)
     rows = [RunRow(run, run_outcome(run, limit_set),
-                   [judge_calibration(c, limit_set) for c in run.calibrations]) for run in runs]
-    aligned_first = sorted({(role(c) != "aligned", c.channel) for run in runs
-                            for c in run.calibrations})
-    channels = list(dict.fromkeys(name for _, name in aligned_first))
+                   [judge_calibration(c, limit_set) for c in
+                    sorted(run.calibrations, key=lambda c: (display_order(c), c.version))])
+            for run in runs]
+    channels = list(dict.fromkeys(c.channel for c in sorted(
+        (c for run in runs for c in run.calibrations), key=display_order)))
     chosen = channel if channel in channels else (channels[0] if channels else None)
     current_ids = _current_ids(session, device.serial)
     current = sorted((j for row in rows for j in row.calibrations

@@ -17,7 +17,12 @@ def _decimals_for(uncertainty: float) -> int:
 def num(value: float | None, decimals: int = 3) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return MISSING
-    return f"{value:,.{decimals}f}".replace(",", "\u2009")  # thin space groups thousands
+    return f"{value:.{decimals}f}"  # no grouping: 2218.648 reads as one number at a distance
+
+
+def significant(value: float | None, figures: int = 7) -> str:
+    """A quoted figure as published (2211.84, 3.719168), without padding zeros."""
+    return MISSING if value is None else f"{value:.{figures}g}"
 
 
 def plus_minus(value: float | None, uncertainty: float | None, decimals: int = 4) -> str:

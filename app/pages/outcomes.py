@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from agent.devices.interfaces import CHANNEL_NAMES
 from app.models import Calibration, Run
 from app.services.limits import ALIGNED, NO_LIMIT, QUANTITIES, LimitSet, worst
 
@@ -14,6 +15,13 @@ from app.services.limits import ALIGNED, NO_LIMIT, QUANTITIES, LimitSet, worst
 def role(calibration: Calibration) -> str:
     """"aligned" or "cross-axis", as the engine decided for the channel."""
     return calibration.result.get("role") or ALIGNED
+
+
+def display_order(calibration: Calibration) -> tuple:
+    """Aligned channels first, then in the WIMU's channel order (the 440 output before 2000)."""
+    name = calibration.channel
+    return (role(calibration) != ALIGNED,
+            CHANNEL_NAMES.index(name) if name in CHANNEL_NAMES else len(CHANNEL_NAMES), name)
 
 
 def calibration_values(calibration: Calibration) -> dict[str, float | None]:

@@ -13,8 +13,8 @@ from app.calibration.datasheet import datasheet_conversion
 from app.models import RUN_FINISHED, Run, Step
 from app.pages import charts
 from app.pages.dashboard import Light, progress_of, status_lights
-from app.pages.outcomes import JudgedCalibration, judge_calibration, latest_versions, role, \
-    run_outcome
+from app.pages.outcomes import (JudgedCalibration, display_order, judge_calibration,
+                                latest_versions, role, run_outcome)
 from app.pages.progress import Progress
 from app.services import runs
 from app.services.limits import AcceptanceLimit, LimitSet, load_limits
@@ -114,6 +114,11 @@ class LivePage:
     response_figure: Markup
     window_points: int = LIVE_WINDOW_POINTS
 
+    @property
+    def drawn_steps(self) -> int:
+        """The next step index after those whose samples the sensor chart was drawn with."""
+        return self.rows[-1].step.index + 1 if self.rows else 0
+
 
 def live_page(session: Session, hub, run_id: int) -> LivePage:
     run = runs.get_run(session, run_id)
@@ -163,19 +168,19 @@ def value_rows(judged: JudgedCalibration, limit_set: LimitSet) -> list[ValueRow]
                  judged.outcomes.get("zero_offset_lsb"), limit("zero_offset_lsb")),
         ValueRow("Sensitivity", c.sensitivity, c.sensitivity_stderr, f"lsb/({unit})",
                  nominal[1], judged.outcomes.get("sensitivity"), limit("sensitivity")),
-        ValueRow("Linear range, low end", result.get("range_min"), None, unit),
-        ValueRow("Linear range, high end", result.get("range_max"), None, unit),
+        ValueRow("Linear range from", result.get("range_min"), None, unit),
+        ValueRow("Linear range to", result.get("range_max"), None, unit),
         ValueRow("Nonlinearity", c.nonlinearity_pct_fs, None, "% FS", None,
                  judged.outcomes.get("nonlinearity_pct_fs"), limit("nonlinearity_pct_fs")),
-        ValueRow("Asymmetry (S+ vs S−)", result.get("asymmetry_pct"),
+        ValueRow("Asymmetry S+/S−", result.get("asymmetry_pct"),
                  result.get("asymmetry_stderr"), "%", None,
                  judged.outcomes.get("asymmetry_pct"), limit("asymmetry_pct")),
     ]
     bias = result.get("bias")
     if bias:
-        rows.append(ValueRow("Bias at the datasheet zero code", bias.get("value"),
+        rows.append(ValueRow("Bias at datasheet zero", bias.get("value"),
                              bias.get("stderr"), bias.get("unit", unit)))
-    for key, label in (("gain_ratio_440_2000", "Gain ratio 440 / 2000 outputs"),
+    for key, label in (("gain_ratio_440_2000", "Gain ratio 440/2000"),
                        ("cross_axis_pct", "Cross-axis response")):
         extra = result.get(key)
         if extra:
@@ -183,10 +188,10 @@ def value_rows(judged: JudgedCalibration, limit_set: LimitSet) -> list[ValueRow]
                                  "%" if key == "cross_axis_pct" else ""))
     noise = result.get("noise") or {}
     if noise.get("random_walk") is not None:
-        rows.append(ValueRow("Random walk (Allan, τ = 1 s)", noise["random_walk"], None,
+        rows.append(ValueRow("Random walk (τ = 1 s)", noise["random_walk"], None,
                              noise.get("random_walk_unit", "")))
     if noise.get("bias_instability") is not None:
-        rows.append(ValueRow("Bias instability (min Allan / 0.664)", noise["bias_instability"],
+        rows.append(ValueRow("Bias instability", noise["bias_instability"],
                              None, noise.get("bias_instability_unit", "")))
     return rows
 
@@ -212,8 +217,7 @@ def _load_run(session: Session, run_id: int) -> Run:
 def detail_page(session: Session, run_id: int, calibration_id: int | None) -> DetailPage:
     run = _load_run(session, run_id)
     limit_set = load_limits(session)
-    latest = sorted(latest_versions(run.calibrations),
-                    key=lambda c: (role(c) != "aligned", c.channel))
+    latest = sorted(latest_versions(run.calibrations), key=display_order)
     tabs = [judge_calibration(c, limit_set) for c in latest]
     page = DetailPage(run, run_outcome(run, limit_set), tabs, None)
     chosen = next((c for c in run.calibrations if c.id == calibration_id), None) or \

@@ -20,8 +20,8 @@ STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
 # StrictUndefined: a misspelt variable fails the test that renders it instead of printing "".
 environment = Environment(loader=FileSystemLoader(TEMPLATES_DIR), autoescape=True,
                           undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
-environment.filters.update(num=fmt.num, pm=fmt.plus_minus, when=fmt.when,
-                           duration=fmt.duration)
+environment.filters.update(num=fmt.num, pm=fmt.plus_minus, sig=fmt.significant,
+                           when=fmt.when, duration=fmt.duration)
 templates = Jinja2Templates(env=environment)
 
 

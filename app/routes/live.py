@@ -37,10 +37,10 @@ DASHBOARD_MIN_INTERVAL_S = 0.5
 SSE_HEADERS = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
 
 
-def sse(event: str, data: str) -> str:
+def sse(event: str, data: str, event_id: str | None = None) -> str:
     """One server-sent event; a multi-line payload becomes several data lines."""
-    return f"event: {event}\n" + "".join(f"data: {line}\n"
-                                         for line in (data.splitlines() or [""])) + "\n"
+    head = f"event: {event}\n" + (f"id: {event_id}\n" if event_id is not None else "")
+    return head + "".join(f"data: {line}\n" for line in (data.splitlines() or [""])) + "\n"
 
 
 async def _pump(source: AsyncIterator[dict], queue: asyncio.Queue, tag: Any) -> None:
@@ -80,8 +80,11 @@ class _Subscriptions:
 class _RunStream:
     """Renders one run's fragments; database work runs in a worker thread."""
 
-    def __init__(self, request: Request, run_id: int) -> None:
+    def __init__(self, request: Request, run_id: int, next_trace_step: int) -> None:
         self.request, self.run_id = request, run_id
+        # The first step whose samples the browser's sensor chart lacks: steps before it
+        # were drawn by the page, or sent on this stream or an earlier one (Last-Event-ID).
+        self.next_trace_step = next_trace_step
         self.hub = request.app.state.hub
         self.session_factory = request.app.state.session_factory
         self.run: Run | None = None
@@ -92,15 +95,32 @@ class _RunStream:
         return self.hub is not None and self.run.station.name in self.hub.online_stations()
 
     def load(self) -> list[str]:
-        """Read the run from the database; the status and steps fragments as they stand."""
+        """Read the run from the database: the status and steps fragments as they stand, and
+        the sensor samples of stored steps the browser has not drawn."""
         with self.session_factory() as session:
             self.run = run = runs.get_run(session, self.run_id)
             _ = run.station, run.device  # loaded now: the fragments use them after the session
             self.channels = run_view.watched_channels(run)
             rows = run_view.step_rows(run_view.stored_steps(session, self.run_id), self.channels)
+            traces = self._sensor_traces(session, [r.step.index for r in rows])
         self.steps_stored = len(rows)
         status = run_view.live_status(self.hub, run)
-        return [self.status_event(status), self._steps_event(rows)]
+        return [self.status_event(status), self._steps_event(rows), *traces]
+
+    def _sensor_traces(self, session, indices: list[int]) -> list[str]:
+        """A `trace` event per step not yet drawn; its id lets a reconnect resume after it."""
+        events = []
+        for index in sorted(i for i in indices if i >= self.next_trace_step):
+            try:
+                t_s, ys = run_view.sensor_trace_points(session, self.run_id, index,
+                                                       self.channels)
+            except NotFound:  # published before this worker's view of the database
+                continue
+            events.append(sse("trace", json.dumps(
+                {"live-sensor": {"x": t_s, "y": {str(i): v for i, v in ys.items()}}}),
+                event_id=str(index)))
+            self.next_trace_step = index + 1
+        return events
 
     def status_event(self, status: dict | None) -> str:
         state = run_view.live_state(self.run, self._online(), status, self.steps_stored)
@@ -117,25 +137,14 @@ class _RunStream:
         elapsed_s, rate_dps = status.get("elapsed_s"), status.get("table_rate_dps")
         if elapsed_s is None or rate_dps is None:
             return None
-        steps, index = self.run.profile_snapshot["steps"], status.get("step_index")
-        commanded = steps[index]["commanded_rate_dps"] if index is not None and 0 <= index < len(steps) \
-            else None
-        return sse("trace", json.dumps({"live-rate": {"x": [elapsed_s],
-                                                      "y": {"0": [commanded], "1": [rate_dps]}}}))
+        return sse("trace", json.dumps({"live-rate": {"x": [elapsed_s], "y": {"0": [rate_dps]}}}))
 
-    def step_events(self, index: int) -> list[str]:
+    def step_events(self) -> list[str]:
         with self.session_factory() as session:
             rows = run_view.step_rows(run_view.stored_steps(session, self.run_id), self.channels)
-            try:
-                t_s, ys = run_view.sensor_trace_points(session, self.run_id, index, self.channels)
-            except NotFound:  # published before this worker's snapshot of the database
-                t_s, ys = [], {}
+            traces = self._sensor_traces(session, [r.step.index for r in rows])
         self.steps_stored = len(rows)
-        events = [self._steps_event(rows)]
-        if t_s:
-            events.append(sse("trace", json.dumps(
-                {"live-sensor": {"x": t_s, "y": {str(i): v for i, v in ys.items()}}})))
-        return events
+        return [self._steps_event(rows), *traces]
 
     def final_events(self) -> list[str]:
         events = self.load()
@@ -143,22 +152,26 @@ class _RunStream:
                                                       request=self.request, run=self.run))]
 
 
-async def _run_events(request: Request, run_id: int) -> AsyncIterator[str]:
-    stream = _RunStream(request, run_id)
+async def _run_events(request: Request, run_id: int,
+                      next_trace_step: int) -> AsyncIterator[str]:
+    stream = _RunStream(request, run_id, next_trace_step)
     yield f"retry: {RECONNECT_MS}\n\n"
-    try:
-        initial = await anyio.to_thread.run_sync(stream.load)
-    except NotFound:
-        yield sse("final", f"<p class='banner fail'>No run with id {run_id}.</p>")
-        return
-    for event in initial:
-        yield event
-    if stream.run.status in RUN_FINISHED:
-        for event in await anyio.to_thread.run_sync(stream.final_events):
-            yield event
-        return
     deadline_s = time.monotonic() + STREAM_MAX_S
-    async with _Subscriptions({"run": stream.hub.subscribe(run_id=run_id)}) as subscriptions:
+    # Subscribe before reading the database, so no step falls between the two.
+    async with _Subscriptions({"run": request.app.state.hub.subscribe(run_id=run_id)}) \
+            as subscriptions:
+        await asyncio.sleep(0)  # let the subscription register
+        try:
+            initial = await anyio.to_thread.run_sync(stream.load)
+        except NotFound:
+            yield sse("final", f"<p class='banner fail'>No run with id {run_id}.</p>")
+            return
+        for event in initial:
+            yield event
+        if stream.run.status in RUN_FINISHED:
+            for event in await anyio.to_thread.run_sync(stream.final_events):
+                yield event
+            return
         while (left_s := deadline_s - time.monotonic()) > 0:
             item = await subscriptions.next(min(KEEPALIVE_S, left_s))
             if item is None:
@@ -176,7 +189,7 @@ async def _run_events(request: Request, run_id: int) -> AsyncIterator[str]:
                 for piece in await anyio.to_thread.run_sync(stream.load):
                     yield piece
             elif kind == "step":
-                for piece in await anyio.to_thread.run_sync(stream.step_events, event["index"]):
+                for piece in await anyio.to_thread.run_sync(stream.step_events):
                     yield piece
             elif kind == "final":
                 for piece in await anyio.to_thread.run_sync(stream.final_events):
@@ -187,9 +200,12 @@ async def _run_events(request: Request, run_id: int) -> AsyncIterator[str]:
 
 
 @router.get("/runs/{run_id}")
-async def stream_run(request: Request, run_id: int):
-    return StreamingResponse(_run_events(request, run_id), media_type="text/event-stream",
-                             headers=SSE_HEADERS)
+async def stream_run(request: Request, run_id: int, drawn_steps: int = 0):
+    """`drawn_steps`: how many steps' samples the page drew when it was rendered."""
+    last_event_id = request.headers.get("Last-Event-ID", "")
+    next_trace_step = max(drawn_steps, int(last_event_id) + 1 if last_event_id.isdigit() else 0)
+    return StreamingResponse(_run_events(request, run_id, next_trace_step),
+                             media_type="text/event-stream", headers=SSE_HEADERS)
 
 
 # ---- dashboard and stations ----------------------------------------------------------------
@@ -237,8 +253,7 @@ def _renderer(request: Request, template: str, build):
 
 @router.get("/dashboard")
 async def stream_dashboard(request: Request):
-    render = _renderer(request, "_partials/dashboard_live.html", lambda s, h: {
-        "stations": dashboard.station_cards(s, h), "in_progress": dashboard.runs_in_progress(s, h)})
+    render = _renderer(request, "_partials/dashboard_live.html", dashboard.dashboard)
     return StreamingResponse(_station_events(request, "dashboard", render),
                              media_type="text/event-stream", headers=SSE_HEADERS)
 

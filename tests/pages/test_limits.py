@@ -69,3 +69,17 @@ def test_worst_outcome():
     assert worst([PASS, MARGINAL, NO_LIMIT]) == MARGINAL
     assert worst([PASS, FAIL, MARGINAL]) == FAIL
     assert worst([]) == NO_LIMIT
+
+
+def test_limits_migration_matches_the_model(tmp_path):
+    from alembic.autogenerate import compare_metadata
+    from alembic.runtime.migration import MigrationContext
+
+    from app.models import Base
+    url = f"sqlite:///{tmp_path / 'schema.db'}"
+    upgrade_database(url)
+    engine = make_engine(url)
+    with engine.connect() as connection:
+        diff = compare_metadata(MigrationContext.configure(connection), Base.metadata)
+    engine.dispose()
+    assert [d for d in diff if "acceptance_limits" in repr(d)] == []

@@ -1,0 +1,159 @@
+"""Browser tests: Debian's Chromium (never a downloaded browser) driven by Playwright against
+real processes: the web server under uvicorn on a real database, `wimucal simulate` (the
+simulated turntable and WIMU behind ptys) and `wimucal agent` connecting it to the server.
+
+Screenshots go to artifacts/screenshots/ for people to look at.
+"""
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from playwright.sync_api import Browser, Page, sync_playwright
+
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+SCREENSHOTS = PROJECT_ROOT / "artifacts" / "screenshots"
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                 "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync"]
+STATION = "lab-1"
+# The simulator runs this many simulated seconds per wall second, so the quick profile
+# (about 15 s of table time) completes in a few seconds of test time.
+SIM_TIME_SCALE = 4.0
+START_TIMEOUT_S = 60.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.2):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        result = predicate()
+        if result:
+            return result
+        time.sleep(interval_s)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def stop_process(process: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout_s)
+
+
+class Server:
+    """`wimucal serve` on a free port, restartable on the same port and database."""
+
+    def __init__(self, data_dir: Path, database_url: str, token: str) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.data_dir, self.database_url, self.token = data_dir, database_url, token
+        self.log = data_dir / "server.log"
+        self.process: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        env = {**os.environ, "WIMUCAL_DATA_DIR": str(self.data_dir),
+               "WIMUCAL_DATABASE_URL": self.database_url,
+               "WIMUCAL_STATION_TOKENS": json.dumps({STATION: self.token})}
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1",
+             "--port", str(self.port)], cwd=PROJECT_ROOT, env=env,
+            stdout=self.log.open("ab"), stderr=subprocess.STDOUT)
+        wait_until(self._ready, START_TIMEOUT_S, f"the server on {self.url} ({self.log})")
+
+    def _ready(self) -> bool:
+        if self.process.poll() is not None:
+            raise AssertionError(f"the server exited: {self.log.read_text()[-3000:]}")
+        try:
+            return httpx.get(self.url + "/", timeout=2).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    def stop(self) -> None:
+        # SIGKILL: a restart must survive the server vanishing, as in a crash or power cut.
+        if self.process is not None and self.process.poll() is None:
+            self.process.kill()
+            self.process.wait(10)
+
+    def station_online(self) -> bool:
+        stations = httpx.get(self.url + "/api/v1/stations", timeout=5).json()
+        return any(s["name"] == STATION and s["online"] for s in stations)
+
+
+@pytest.fixture(scope="session")
+def browser() -> Browser:
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium package "
+                    "(`make system-deps`); a browser downloaded by a tool is never used")
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser: Browser) -> Page:
+    # A lab monitor: 1920 x 1080 at the page's own (large) type sizes.
+    context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    page = context.new_page()
+    page.set_default_timeout(20_000)
+    yield page
+    context.close()
+
+
+@pytest.fixture
+def server(tmp_path) -> Server:
+    server = Server(tmp_path, f"sqlite:///{tmp_path / 'wimucal.db'}", secrets.token_urlsafe(32))
+    server.start()
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def station(server: Server, tmp_path):
+    """The simulated turntable + WIMU and its agent, connected to `server`."""
+    simulator = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "simulate", "--seed", "5", "--time-scale",
+         str(SIM_TIME_SCALE), "--orientation", "+z"], cwd=PROJECT_ROOT,
+        stdout=subprocess.PIPE, stderr=(tmp_path / "simulate.log").open("ab"), text=True)
+    agent = None
+    try:
+        ports = json.loads(simulator.stdout.readline())
+        agent = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "agent", "--server", server.url,
+             "--turntable", ports["turntable"], "--base-station", ports["base_station"],
+             "--data-dir", str(tmp_path / "agent-data"), "--station-name", STATION],
+            cwd=PROJECT_ROOT, env={**os.environ, "WIMUCAL_STATION_TOKEN": server.token},
+            stdout=(tmp_path / "agent.log").open("ab"), stderr=subprocess.STDOUT)
+        wait_until(server.station_online, START_TIMEOUT_S, f"station {STATION} online")
+        yield ports
+    finally:
+        if agent is not None:
+            stop_process(agent)
+        stop_process(simulator)
+
+
+def screenshot(page: Page, name: str) -> Path:
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    path = SCREENSHOTS / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    return path
