@@ -1,0 +1,51 @@
+"""The live page keeps up through a reload and a server restart (SIGKILL), without the
+operator reloading after the restart, and its abort button stops the run."""
+from __future__ import annotations
+
+import httpx
+from playwright.sync_api import Page, expect
+
+from tests.pages.conftest import STATION, screenshot, wait_until
+
+STEP_ROWS = "#live-steps tr[data-step-index]"
+
+
+def test_reload_restart_and_abort(page: Page, server, station):
+    run = httpx.post(server.url + "/api/v1/runs", timeout=10, json={
+        "station": STATION, "device_serial": "WIMU-0100", "profile": "gyrfine",
+        "orientation": "+z", "operator": "Ann Operator"}).json()
+    page.goto(f"{server.url}/runs/{run['id']}/live")
+    wait_until(lambda: page.locator(STEP_ROWS).count() >= 2, 60, "two steps on the live page")
+
+    dashboard = page.context.new_page()
+    dashboard.goto(server.url + "/")
+    card = dashboard.get_by_test_id(f"run-in-progress-{run['id']}")
+    expect(card.locator("progress")).to_be_visible()
+    expect(dashboard.get_by_test_id(f"station-{STATION}").get_by_test_id("light-motion")) \
+        .to_have_attribute("data-state", "on")
+    screenshot(dashboard, "08-dashboard-run-in-progress")
+    dashboard.close()
+
+    page.reload()
+    expect(page.locator(STEP_ROWS).first).to_be_visible()
+    before_restart = page.locator(STEP_ROWS).count()
+    assert before_restart >= 2
+
+    server.stop()
+    server.start()
+    page.evaluate("window.__not_reloaded = true")
+    # The agent reconnects and resends; the page's event stream reconnects by itself.
+    wait_until(lambda: page.locator(STEP_ROWS).count() > before_restart + 1, 90,
+               "new steps pushed to the live page after the server restart")
+    expect(page.get_by_test_id("light-connection")).to_have_text("connected")
+    assert page.evaluate("window.__not_reloaded") is True
+    screenshot(page, "09-live-after-restart")
+
+    page.once("dialog", lambda dialog: dialog.accept())
+    page.get_by_test_id("abort").click()
+    expect(page.get_by_test_id("abort-result")).to_contain_text("Abort sent")
+    expect(page.get_by_test_id("run-final")).to_have_attribute("data-outcome", "aborted",
+                                                               timeout=30_000)
+    assert httpx.get(f"{server.url}/api/v1/runs/{run['id']}", timeout=10).json()["status"] \
+        == "aborted"
+    screenshot(page, "10-live-aborted")

@@ -1,0 +1,47 @@
+"""The start form refuses what it cannot run, beside the field concerned: missing and
+malformed values, an offline station, a busy one. Also the reference pages' screenshots."""
+from __future__ import annotations
+
+import httpx
+from playwright.sync_api import Page, expect
+
+from tests.pages.conftest import STATION, screenshot
+
+
+def test_errors_and_an_offline_station(page: Page, server):
+    page.goto(server.url + "/runs/new")
+    page.get_by_test_id("start").click()
+    expect(page.get_by_test_id("error-station")).to_contain_text("Choose the station")
+    expect(page.get_by_test_id("error-device_serial")).to_contain_text("Scan or type")
+    page.select_option("#station", STATION)
+    page.fill("#device_serial", "WIMU 7!")
+    page.fill("#orientation", "+q")
+    page.select_option("#profile", "acctst")  # re-renders: radius now required
+    expect(page.locator("label[for=radius_m]")).to_contain_text("required")
+    page.fill("#operator", "Ann Operator")
+    page.get_by_test_id("start").click()
+    expect(page.get_by_test_id("error-station")).to_contain_text("offline")
+    expect(page.get_by_test_id("error-device_serial")).to_contain_text("expected 1-32")
+    expect(page.get_by_test_id("error-orientation")).to_contain_text("+x -x +y -y +z -z")
+    expect(page.get_by_test_id("error-radius_m")).to_contain_text("radius in metres")
+    screenshot(page, "11-start-form-errors")
+    runs = httpx.get(server.url + "/api/v1/runs", timeout=10).json()
+    assert runs == []  # nothing refused left a run behind
+
+    for path, name in (("/stations", "12-stations"), ("/profiles", "13-profiles"),
+                       ("/limits", "14-limits"), ("/devices", "15-search")):
+        page.goto(server.url + path)
+        screenshot(page, name)
+    expect(page.locator("#limits, .empty").first).to_be_visible()
+
+
+def test_a_busy_station_is_refused(page: Page, server, station):
+    run = httpx.post(server.url + "/api/v1/runs", timeout=10, json={
+        "station": STATION, "device_serial": "WIMU-0200", "profile": "gyrfine",
+        "orientation": "+z", "operator": "Ann Operator"}).json()
+    page.goto(server.url + f"/runs/new?station={STATION}")
+    page.fill("#device_serial", "WIMU-0201")
+    page.fill("#operator", "Ben Operator")
+    page.get_by_test_id("start").click()
+    expect(page.get_by_test_id("error-station")).to_contain_text(f"busy with run {run['id']}")
+    httpx.post(f"{server.url}/api/v1/runs/{run['id']}/abort", timeout=10, json={})
