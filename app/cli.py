@@ -1,7 +1,8 @@
 """The `wimucal` command: one entry point, one module per subcommand.
 
-Each subcommand module exposes `add_arguments(parser)` and `run(args) -> int`. Only the chosen
-module is imported, so `wimucal capture` on a lab PC never loads the web server.
+Each subcommand module exposes `add_arguments(parser)` and `run(args) -> int` (or names an
+object that does, as "module:attribute"). Only the chosen module is imported, so
+`wimucal capture` on a lab PC never loads the web server.
 """
 from __future__ import annotations
 
@@ -17,18 +18,23 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("agent.station_cli", "connect a station to the server and run what it asks"),
     "serve": ("app.serve_cli", "run the web server"),
     "demo": ("app.demo_cli", "server on embedded SQLite plus a simulated station"),
+    "user": ("app.user_cli:user", "add users (operator, qa, admin)"),
+    "station": ("app.user_cli:station", "add or revoke stations and their agent tokens"),
+    "token": ("app.user_cli:token", "create or revoke read-only API tokens"),
 }
 
 
 def build_parser(chosen: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wimucal", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name, (module_name, help_text) in SUBCOMMANDS.items():
+    for name, (target, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         if name == chosen:
+            module_name, _, attribute = target.partition(":")
             module = importlib.import_module(module_name)
-            module.add_arguments(p)
-            p.set_defaults(_run=module.run)
+            command = getattr(module, attribute) if attribute else module
+            command.add_arguments(p)
+            p.set_defaults(_run=command.run)
     return parser
 
 

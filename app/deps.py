@@ -1,6 +1,11 @@
-"""Dependency aliases for the routes: `SessionDep`, `HubDep`, `SettingsDep`.
+"""Dependency aliases for the routes: `SessionDep`, `HubDep`, `SettingsDep`, and who may act.
 
-The login issue adds `CurrentUser` here; a route then takes `user: CurrentUser` (one line).
+A route takes one line, e.g. `user: OperatorUser` or `reader: Reader`:
+- `CurrentUser`: any logged-in user (session cookie; CSRF token on unsafe methods).
+- `OperatorUser`, `QaUser`, `AdminUser`: a logged-in user with that role, or admin.
+- `Reader`: a logged-in user or any API token (`Authorization: Bearer ...`), a `Principal`.
+- `ExportReader`: a logged-in user or an API token of scope export, a `Principal`.
+The security schemes below are what the OpenAPI schema shows on each route.
 """
 from __future__ import annotations
 
@@ -8,8 +13,13 @@ from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import Depends, Request
+from fastapi.security import APIKeyCookie, HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
+from app.auth import access, csrf
+from app.auth.access import Principal
+from app.auth.sessions import SESSION_COOKIE
+from app.models import User
 from app.services.station_hub import StationHub
 from app.settings import Settings
 
@@ -31,3 +41,48 @@ def get_hub(request: Request) -> StationHub:
 SessionDep = Annotated[Session, Depends(get_session)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 HubDep = Annotated[StationHub, Depends(get_hub)]
+
+session_cookie = APIKeyCookie(
+    name=SESSION_COOKIE, scheme_name="SessionCookie", auto_error=False,
+    description="Set by POST /login. Every POST, PUT, PATCH or DELETE made with it must also "
+    f"send the session's CSRF token in the {csrf.CSRF_HEADER} header (from GET /api/v1/me).")
+bearer_token = HTTPBearer(
+    scheme_name="BearerToken", auto_error=False,
+    description="A read-only API token from `wimucal token create` (or POST /api/v1/tokens).")
+CookieDep = Annotated[str | None, Depends(session_cookie)]
+BearerDep = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_token)]
+
+
+async def get_current_user(request: Request, session: SessionDep, settings: SettingsDep,
+                           cookie: CookieDep) -> User:
+    return await access.session_user(request, session, settings, cookie)
+
+
+CurrentUser = Annotated[User, Depends(get_current_user)]
+
+
+def require_role(role: str):
+    """A dependency: the current user if they hold `role` (or admin), else 403."""
+    def user_with_role(user: CurrentUser) -> User:
+        return access.check_role(user, role)
+    user_with_role.__name__ = f"require_{role}"
+    return user_with_role
+
+
+OperatorUser = Annotated[User, Depends(require_role("operator"))]
+QaUser = Annotated[User, Depends(require_role("qa"))]
+AdminUser = Annotated[User, Depends(require_role("admin"))]
+
+
+async def get_reader(request: Request, session: SessionDep, settings: SettingsDep,
+                     cookie: CookieDep, bearer: BearerDep) -> Principal:
+    return await access.reader(request, session, settings, cookie, bearer, scope=None)
+
+
+async def get_export_reader(request: Request, session: SessionDep, settings: SettingsDep,
+                            cookie: CookieDep, bearer: BearerDep) -> Principal:
+    return await access.reader(request, session, settings, cookie, bearer, scope="export")
+
+
+Reader = Annotated[Principal, Depends(get_reader)]
+ExportReader = Annotated[Principal, Depends(get_export_reader)]

@@ -1,6 +1,7 @@
 """Builds the FastAPI app from Settings: database (migrated), station hub, routers, errors.
 
-Routers: the REST API (/api/v1), the agents' websocket (/agent/ws), the browser pages (/).
+Routers: the REST API (/api/v1), the agents' websocket (/agent/ws), login and logout, the
+browser pages (/). A 401 on a page becomes a redirect to the login form.
 """
 from __future__ import annotations
 
@@ -9,12 +10,14 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
+from app.auth.access import NotAuthenticated
+from app.auth.login_redirect import redirect_to_login
 from app.db import make_engine, make_session_factory, prepare_database
 from app.routes.api import api_router
 from app.services import ServiceError, profiles, stations
 from app.settings import Settings
 
-from app.routes import agent_ws, pages
+from app.routes import agent_ws, auth, pages
 from app.services.station_hub import StationHub
 
 OPENAPI_TAGS = [
@@ -26,6 +29,11 @@ OPENAPI_TAGS = [
     {"name": "export", "description": "The production database's pull, with a cursor."},
     {"name": "profiles", "description": "Test profiles (stored turntable programs)."},
     {"name": "stations", "description": "Turntable stations and whether they are online."},
+    {"name": "auth", "description": "The logged-in user and the session's CSRF token "
+     "(docs/security.md)."},
+    {"name": "admin", "description": "Users and read-only API tokens (admins)."},
+    {"name": "audit", "description": "Who started, aborted, re-analysed, reviewed and "
+     "exported what, and when (admins)."},
 ]
 
 
@@ -59,7 +67,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.session_factory = session_factory
     app.state.hub = StationHub(session_factory)
     app.add_exception_handler(ServiceError, _service_error)
+    app.add_exception_handler(NotAuthenticated, redirect_to_login)
     app.include_router(api_router)
     app.include_router(agent_ws.router)
+    app.include_router(auth.router)
     app.include_router(pages.router)
     return app

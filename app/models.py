@@ -1,4 +1,5 @@
-"""SQLAlchemy 2 models: stations, devices, profiles, runs, steps, calibrations, audit events.
+"""SQLAlchemy 2 models: stations, devices, profiles, runs, steps, calibrations, audit events,
+users with their browser sessions, and read-only API tokens.
 
 The schema itself is created only by the Alembic migrations in migrations/. Raw samples live in
 `step_samples`, apart from the per-step summary people query ("raw data are attachments, not
@@ -18,10 +19,17 @@ RUN_KINDS = ("calibration", "verification", "rerun")
 RUN_STATUSES = ("queued", "running", "completed", "aborted", "error")
 RUN_FINISHED = ("completed", "aborted", "error")
 QA_STATES = ("pending", "approved", "rejected")
+ROLES = ("operator", "qa", "admin")
+TOKEN_SCOPES = ("export",)
 
 
 def utcnow() -> datetime:
     return datetime.now(timezone.utc)
+
+
+def as_utc(moment: datetime) -> datetime:
+    """A stored time as aware UTC: SQLite hands timezone-aware columns back naive."""
+    return moment if moment.tzinfo else moment.replace(tzinfo=timezone.utc)
 
 
 class Base(DeclarativeBase):
@@ -169,5 +177,48 @@ class AuditEvent(Base):
     at: Mapped[datetime] = mapped_column(default=utcnow, index=True)
     actor: Mapped[str] = mapped_column(String(128))
     action: Mapped[str] = mapped_column(String(32))  # start, abort, reanalyse, review, export
-    subject: Mapped[str] = mapped_column(String(64))  # e.g. "run:12", "calibration:40"
+    subject: Mapped[str] = mapped_column(String(128))  # e.g. "run:12", "user:ann"
     detail: Mapped[dict[str, Any] | None]
+
+
+class User(Base):
+    """A person who logs in; `role` is one of ROLES (app/auth/access.py says what each may do)."""
+
+    __tablename__ = "users"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    # Stored lower-case: usernames are matched case-insensitively (services/users.py).
+    username: Mapped[str] = mapped_column(String(64), unique=True)
+    password_hash: Mapped[str] = mapped_column(String(256))  # argon2id, PHC string format
+    role: Mapped[str] = mapped_column(String(16))
+    disabled: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    # Consecutive failed logins and the lockout they caused (services/users.py).
+    failed_logins: Mapped[int] = mapped_column(Integer, default=0)
+    locked_until: Mapped[datetime | None]
+
+
+class UserSession(Base):
+    """One browser login, server-side so logout, a disabled user or an admin can end it."""
+
+    __tablename__ = "user_sessions"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id"), index=True)
+    # The cookie carries 256 random bits; only their SHA-256 is stored, like station tokens.
+    token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    expires_at: Mapped[datetime]
+    revoked_at: Mapped[datetime | None]
+    user: Mapped[User] = relationship()
+
+
+class ApiToken(Base):
+    """A read-only bearer token for scripts (the production export's puller)."""
+
+    __tablename__ = "api_tokens"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(64), unique=True)
+    token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    scope: Mapped[str] = mapped_column(String(16))  # one of TOKEN_SCOPES
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    created_by: Mapped[str] = mapped_column(String(128))
+    revoked_at: Mapped[datetime | None]

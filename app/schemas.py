@@ -98,7 +98,6 @@ class RunCreate(BaseModel):
     profile: str = Field(description="A profile name from GET /api/v1/profiles.")
     orientation: str = Field(description="'<up>[,<inward>]' unit axes, e.g. '+z' or '+z,+x'.")
     radius_m: float | None = Field(None, gt=0, description="Required by centripetal profiles.")
-    operator: str | None = Field(None, max_length=128)
     kind: RunKind = "calibration"
 
 
@@ -149,13 +148,11 @@ class Reanalyse(BaseModel):
     method: Literal["robust", "slope"] = "robust"
     threshold: float | None = Field(None, gt=0, description="The method's linearity "
                                     "threshold; the engine's default when omitted.")
-    user: str = Field(min_length=1, max_length=128, description="Who asks (until login).")
 
 
 class ReviewCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     state: Literal["approved", "rejected"]
-    reviewer: str = Field(min_length=1, max_length=128)
     comment: str | None = Field(None, max_length=2000)
 
 

@@ -13,13 +13,16 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 # A placeholder that is fine on a developer's laptop and refused in production.
 DEVELOPMENT_SECRET = "change-this-development-secret"
+# token_urlsafe(32) gives 43 characters; a shorter production key is a typo or a password.
+MIN_SECRET_KEY_CHARS = 32
 
 
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="WIMUCAL_", extra="ignore")
 
     environment: Literal["development", "production"] = Field(
-        "development", description="'production' refuses the development secret key.")
+        "development", description="'production' refuses the development secret key and "
+        "marks the session cookie Secure (HTTPS only).")
     host: str = Field("127.0.0.1", description="Address the web server listens on; "
                       "0.0.0.0 to accept other machines (the lab PCs' agents).")
     port: int = Field(8000, ge=1, le=65535, description="TCP port of the web server.")
@@ -33,18 +36,27 @@ class Settings(BaseSettings):
     station_tokens: dict[str, str] = Field(default_factory=dict, description="Stations to "
                                            "create or update on start, as JSON "
                                            "{name: token}; tokens of 32+ random characters.")
-    secret_key: str = Field(DEVELOPMENT_SECRET, description="Signs browser sessions (the "
-                            "login issue); must be set to a random value in production.")
+    secret_key: str = Field(DEVELOPMENT_SECRET, description="Derives each browser "
+                            "session's CSRF token (app/auth/csrf.py); must be set to a random "
+                            f"value of {MIN_SECRET_KEY_CHARS}+ characters in production.")
     session_max_age_s: int = Field(8 * 3600, gt=0, description="Lifetime of a browser "
-                                   "session in seconds (the login issue).")
+                                   "session in seconds (one working shift).")
+    session_cookie_secure: bool | None = Field(None, description="Send the session cookie "
+                                               "over HTTPS only; unset means true in "
+                                               "production and false in development "
+                                               "(plain http://127.0.0.1).")
 
     @model_validator(mode="after")
     def _derive_and_check(self) -> "Settings":
         if not self.database_url:
             self.database_url = f"sqlite:///{(self.data_dir / 'wimucal.db').as_posix()}"
-        if self.environment == "production" and self.secret_key == DEVELOPMENT_SECRET:
-            raise ValueError("WIMUCAL_SECRET_KEY must be set to a random value in production, "
-                             "e.g. `python -c 'import secrets; print(secrets.token_urlsafe())'`")
+        if self.session_cookie_secure is None:
+            self.session_cookie_secure = self.environment == "production"
+        if self.environment == "production" and (self.secret_key == DEVELOPMENT_SECRET or
+                                                 len(self.secret_key) < MIN_SECRET_KEY_CHARS):
+            raise ValueError(f"WIMUCAL_SECRET_KEY must be set to a random value of "
+                             f"{MIN_SECRET_KEY_CHARS}+ characters in production, e.g. "
+                             "`python -c 'import secrets; print(secrets.token_urlsafe())'`")
         return self
 
     @property

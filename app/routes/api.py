@@ -3,8 +3,18 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.routes import api_calibrations, api_catalog, api_devices, api_export, api_runs
+from app.routes import (admin, api_calibrations, api_catalog, api_devices, api_export,
+                        api_runs, auth)
+from app.schemas import Message
+
+# Every route needs a login or a token (app/deps.py); say so once for all of them.
+AUTH_RESPONSES = {
+    401: {"model": Message, "description": "Not logged in, or an unknown or revoked token; "
+          "WWW-Authenticate names the schemes."},
+    403: {"model": Message, "description": "Logged in, but the role, the token's scope or "
+          "the CSRF token is wrong; the message says which."}}
 
 api_router = APIRouter(prefix="/api/v1")
-for module in (api_devices, api_runs, api_calibrations, api_export, api_catalog):
-    api_router.include_router(module.router)
+for module in (api_devices, api_runs, api_calibrations, api_export, api_catalog, admin):
+    api_router.include_router(module.router, responses=AUTH_RESPONSES)
+api_router.include_router(auth.me_router, responses=AUTH_RESPONSES)

@@ -7,7 +7,7 @@ import io
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import PlainTextResponse
 
-from app.deps import SessionDep
+from app.deps import ExportReader, SessionDep
 from app.schemas import ExportPage, Message
 from app.services import export
 
@@ -26,13 +26,13 @@ def _csv(records: list[dict]) -> str:
     200: {"description": "JSON page, or CSV (format=csv or Accept: text/csv) with the next "
           "cursor in the X-Next-Cursor header.", "content": {"text/csv": {}}},
     422: {"model": Message, "description": "Malformed cursor or limit."}})
-def export_calibrations(session: SessionDep, request: Request,
+def export_calibrations(session: SessionDep, reader: ExportReader, request: Request,
                         since: str | None = Query(None, description="next_cursor of the "
                                                   "previous page; omit to start."),
                         limit: int = Query(100, ge=1, le=export.MAX_PAGE),
                         format: str | None = Query(None, pattern="^(json|csv)$")):
     """QA decisions on calibrations in the order they were made (docs/export.md)."""
-    records, next_cursor = export.page(session, since, limit)
+    records, next_cursor = export.page(session, since, limit, actor=reader.actor)
     session.commit()  # the audit event of this pull
     if format == "csv" or (format is None and "text/csv" in request.headers.get("accept", "")):
         return PlainTextResponse(_csv(records), media_type="text/csv",

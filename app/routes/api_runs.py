@@ -5,7 +5,7 @@ from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import PlainTextResponse
 
 from agent.rundir import format_step_csv
-from app.deps import HubDep, SessionDep
+from app.deps import HubDep, OperatorUser, Reader, SessionDep
 from app.schemas import Message, RunAbort, RunCreate, RunDetail, RunPublic, RunStatus, StepPublic
 from app.services import run_control, runs
 
@@ -14,7 +14,7 @@ NOT_FOUND = {404: {"model": Message, "description": "No such run (or step)."}}
 
 
 @router.get("", response_model=list[RunPublic])
-def read_runs(session: SessionDep, run_status: RunStatus | None = Query(None, alias="status"),
+def read_runs(session: SessionDep, _reader: Reader, run_status: RunStatus | None = Query(None, alias="status"),
               station: str | None = None, device_serial: str | None = None,
               limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0)) -> list:
     """Runs, newest first, optionally filtered."""
@@ -28,31 +28,34 @@ def read_runs(session: SessionDep, run_status: RunStatus | None = Query(None, al
           "run is kept with status error and the reason."},
     422: {"model": Message, "description": "A field is malformed (serial, orientation, "
           "radius)."}})
-async def create_run(session: SessionDep, hub: HubDep, body: RunCreate):
-    """Create a run and start it on the station, as the browser does."""
+async def create_run(session: SessionDep, hub: HubDep, user: OperatorUser, body: RunCreate):
+    """Create a run and start it on the station, as the browser does; the logged-in user is
+    its operator."""
     run = runs.create_run(session, station_name=body.station, device_serial=body.device_serial,
                           profile_name=body.profile, orientation=body.orientation,
-                          radius_m=body.radius_m, operator=body.operator, kind=body.kind)
+                          radius_m=body.radius_m, operator=user.username, kind=body.kind,
+                          actor=user.username)
     session.commit()
     return await run_control.start_on_station(session, hub, run)
 
 
 @router.get("/{run_id}", response_model=RunDetail, responses=NOT_FOUND)
-def read_run(session: SessionDep, run_id: int):
+def read_run(session: SessionDep, _reader: Reader, run_id: int):
     """The run's status, its steps so far and its calibrations."""
     return runs.get_run(session, run_id)
 
 
 @router.post("/{run_id}/abort", response_model=RunPublic, responses={
     **NOT_FOUND, 409: {"model": Message, "description": "The run already finished."}})
-async def abort_run(session: SessionDep, hub: HubDep, run_id: int, body: RunAbort | None = None):
+async def abort_run(session: SessionDep, hub: HubDep, user: OperatorUser, run_id: int,
+                    body: RunAbort | None = None):
     """Ask the station to stop the run; the run becomes aborted when the agent confirms."""
     reason = (body or RunAbort()).reason
-    return await run_control.abort(session, hub, run_id, reason, actor="api")
+    return await run_control.abort(session, hub, run_id, reason, actor=user.username)
 
 
 @router.get("/{run_id}/steps", response_model=list[StepPublic], responses=NOT_FOUND)
-def read_steps(session: SessionDep, run_id: int) -> list:
+def read_steps(session: SessionDep, _reader: Reader, run_id: int) -> list:
     return runs.get_run(session, run_id).steps
 
 
@@ -60,7 +63,8 @@ def read_steps(session: SessionDep, run_id: int) -> list:
     **NOT_FOUND, 200: {"description": "JSON arrays, or the run directory's step CSV with "
                        "format=csv or Accept: text/csv.",
                        "content": {"application/json": {}, "text/csv": {}}}})
-def read_step_samples(session: SessionDep, request: Request, run_id: int, index: int,
+def read_step_samples(session: SessionDep, _reader: Reader, request: Request, run_id: int,
+                      index: int,
                       format: str | None = Query(None, pattern="^(json|csv)$")):
     """The step's raw samples: time, reported table rate and integer codes per channel."""
     step, data, names = runs.step_samples(session, run_id, index)

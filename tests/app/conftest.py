@@ -4,10 +4,13 @@
 127.0.0.1:5432 (trust auth, user postgres) dropped afterwards. Under CI=true a PostgreSQL that
 cannot be reached fails the test; elsewhere it is skipped with the reason.
 Built on it: `engine` and `session_factory` (schema migrated by Alembic), `settings` (explicit,
-never from the environment), `app` (create_app) and `client` (FastAPI's TestClient).
+never from the environment), `app` (create_app), `client` (FastAPI's TestClient, logged out)
+and `client_as(role)`: a TestClient logged in as a user of that role, sending the session's
+CSRF token on every request as the pages' htmx does.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import uuid
@@ -16,8 +19,10 @@ import psycopg
 import pytest
 from fastapi.testclient import TestClient
 
+from app.auth import csrf, passwords, sessions
 from app.db import make_engine, make_session_factory, upgrade_database
 from app.main import create_app
+from app.models import User
 from app.settings import Settings
 
 POSTGRES_ADMIN_DSN = os.environ.get("WIMUCAL_TEST_POSTGRES",
@@ -93,6 +98,42 @@ def app(settings):
 def client(app):
     with TestClient(app) as client:
         yield client
+
+
+TEST_PASSWORD = "correct-horse-battery-staple"
+
+
+@functools.cache
+def shared_password_hash() -> str:
+    # One argon2 hash (~0.1-0.4 s) for the whole test run instead of one per user; the login
+    # tests (test_auth.py) hash and verify for real.
+    return passwords.hash_password(TEST_PASSWORD)
+
+
+def add_user(session, username: str, role: str) -> User:
+    """A user whose password is TEST_PASSWORD."""
+    user = User(username=username, role=role, password_hash=shared_password_hash(),
+                disabled=False, failed_logins=0)
+    session.add(user)
+    session.flush()
+    return user
+
+
+@pytest.fixture
+def client_as(app, session_factory):
+    """Factory: client_as(role, username=role) is a TestClient logged in as a new user."""
+    with contextlib.ExitStack() as stack:
+        def make(role: str, username: str | None = None) -> TestClient:
+            with session_factory() as session:
+                user = add_user(session, username or role, role)
+                cookie = sessions.start_session(session, user, app.state.settings)
+                session.commit()
+            client = stack.enter_context(TestClient(app))
+            client.cookies.set(sessions.SESSION_COOKIE, cookie)
+            client.headers[csrf.CSRF_HEADER] = csrf.token_for(app.state.settings.secret_key,
+                                                              cookie)
+            return client
+        yield make
 
 
 # ---- a synthetic unit on the quick profile ------------------------------------------------

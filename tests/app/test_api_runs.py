@@ -1,4 +1,5 @@
-"""Runs through the REST API, with a station connected to the real hub over the websocket."""
+"""Runs through the REST API, with a station connected to the real hub over the websocket,
+started and aborted by a logged-in operator."""
 from __future__ import annotations
 
 import json
@@ -34,10 +35,11 @@ def _send(agent, message) -> dict:
     return json.loads(agent.receive_text())
 
 
-def test_run_started_by_api_completes_with_calibrations(client, token):
+def test_run_started_by_api_completes_with_calibrations(client_as, token):
+    client = client_as("operator", "ann")
     ws, agent = _agent(client, token)
     try:
-        response = client.post("/api/v1/runs", json={**BODY, "operator": "ann"})
+        response = client.post("/api/v1/runs", json=BODY)
         assert response.status_code == 201, response.text
         run = response.json()
         assert run["status"] == "queued" and run["device_serial"] == "WIMU-42"
@@ -71,7 +73,8 @@ def test_run_started_by_api_completes_with_calibrations(client, token):
     assert samples["codes"] == quick_step(2)["codes"].tolist()
 
 
-def test_start_on_offline_station_is_409_and_the_run_is_kept_as_error(client, token):
+def test_start_on_offline_station_is_409_and_the_run_is_kept_as_error(client_as, token):
+    client = client_as("operator")
     response = client.post("/api/v1/runs", json=BODY)
     assert response.status_code == 409
     assert "offline" in response.json()["detail"]
@@ -81,7 +84,8 @@ def test_start_on_offline_station_is_409_and_the_run_is_kept_as_error(client, to
     assert client.post(f"/api/v1/runs/{runs[0]['id']}/abort").status_code == 409
 
 
-def test_abort_reaches_the_station(client, token):
+def test_abort_reaches_the_station(client_as, token):
+    client = client_as("operator")
     ws, agent = _agent(client, token)
     try:
         run = client.post("/api/v1/runs", json=BODY).json()
@@ -103,13 +107,15 @@ def test_abort_reaches_the_station(client, token):
     ({"radius_m": 0}, 422, "greater than 0"),
     ({"colour": "red"}, 422, "Extra inputs"),
 ])
-def test_create_run_errors_say_what_was_expected(client, token, change, status, words):
+def test_create_run_errors_say_what_was_expected(client_as, token, change, status, words):
+    client = client_as("operator")
     response = client.post("/api/v1/runs", json={**BODY, **change})
     assert response.status_code == status
     assert words in json.dumps(response.json())
 
 
-def test_unknown_run_and_step_are_404(client, completed_run):
+def test_unknown_run_and_step_are_404(client_as, completed_run):
+    client = client_as("qa")
     assert client.get("/api/v1/runs/999").json() == {"detail": "no run with id 999"}
     run_id = completed_run()
     assert client.get(f"/api/v1/runs/{run_id}/steps/17/samples").status_code == 404
