@@ -2,7 +2,9 @@
 """Example puller: copy wimucal's calibration export into a PostgreSQL table (docs/export.md).
 
     pip install httpx "psycopg[binary]"
-    python puller.py --api http://wimucal.lab:8000 --dsn postgresql://prod@db/production
+    wimucal token create production-puller      # on the server; prints the token once
+    WIMUCAL_API_TOKEN=wmc_... python puller.py --api http://wimucal.lab:8000 \
+        --dsn postgresql://prod@db/production
 
 Each page's rows and the cursor that follows them are written in one transaction, so a crash
 or a failed request at any point repeats nothing and misses nothing: the next run resumes from
@@ -12,6 +14,7 @@ approved calibration updates its row. Run it from cron as often as you like.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import sys
 
@@ -62,13 +65,15 @@ def upsert_page(connection: psycopg.Connection, table: str, source: str,
                            (source, next_cursor))
 
 
-def pull(api: str, dsn: str, table: str = "wimucal_calibrations", limit: int = 500) -> int:
-    """Pull every new record; returns how many were upserted."""
+def pull(api: str, dsn: str, token: str, table: str = "wimucal_calibrations",
+         limit: int = 500) -> int:
+    """Pull every new record with a read-only API token; returns how many were upserted."""
     if not re.fullmatch(r"[a-z_][a-z0-9_]{0,62}", table):
         raise ValueError(f"table {table!r}: expected a lower-case SQL identifier")
     total = 0
     with psycopg.connect(dsn, autocommit=True) as connection, \
-            httpx.Client(base_url=api, timeout=30) as client:
+            httpx.Client(base_url=api, timeout=30,
+                         headers={"Authorization": f"Bearer {token}"}) as client:
         ensure_tables(connection, table)
         cursor = stored_cursor(connection, api)
         while True:
@@ -89,7 +94,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dsn", required=True, help="PostgreSQL connection string")
     parser.add_argument("--table", default="wimucal_calibrations")
     args = parser.parse_args(argv)
-    count = pull(args.api, args.dsn, args.table)
+    # From the environment, not a flag: a flag's value shows in every `ps` listing.
+    token = os.environ.get("WIMUCAL_API_TOKEN")
+    if not token:
+        parser.error("set WIMUCAL_API_TOKEN to a token from `wimucal token create`")
+    count = pull(args.api, args.dsn, token, args.table)
     print(f"{count} records upserted into {args.table}")
     return 0
 

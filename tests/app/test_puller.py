@@ -1,4 +1,5 @@
-"""docs/puller.py against a real `wimucal serve` process and the real PostgreSQL."""
+"""docs/puller.py against a real `wimucal serve` process and the real PostgreSQL, pulling with
+an export token while a QA user logged in over HTTP reviews."""
 from __future__ import annotations
 
 import importlib.util
@@ -13,7 +14,9 @@ import psycopg
 import pytest
 
 from app.db import PROJECT_ROOT
-from tests.app.conftest import POSTGRES_ADMIN_DSN, _admin, _postgres_unavailable
+from app.services import tokens
+from tests.app.conftest import (POSTGRES_ADMIN_DSN, TEST_PASSWORD, _admin, _postgres_unavailable,
+                                add_user)
 
 
 def _load_puller():
@@ -41,7 +44,7 @@ def server(database_url, tmp_path):
         deadline = time.monotonic() + 60
         while True:
             try:
-                httpx.get(f"{url}/api/v1/profiles", timeout=1).raise_for_status()
+                httpx.get(f"{url}/login", timeout=1).raise_for_status()
                 break
             except httpx.HTTPError:
                 if process.poll() is not None or time.monotonic() > deadline:
@@ -64,22 +67,41 @@ def target_dsn():
     _admin(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
-def test_puller_upserts_each_record_once(completed_run, server, target_dsn):
+@pytest.fixture
+def export_token(session_factory) -> str:
+    with session_factory() as session:
+        add_user(session, "qa", "qa")
+        _, plaintext = tokens.create_token(session, "production", "export", "test")
+        session.commit()
+    return plaintext
+
+
+@pytest.fixture
+def qa(server, export_token):
+    """A QA reviewer logged in through POST /login, as a script does."""
+    with httpx.Client(base_url=server) as client:
+        login = client.post("/login", data={"username": "qa", "password": TEST_PASSWORD})
+        login.raise_for_status()
+        client.headers["X-CSRF-Token"] = login.json()["csrf_token"]
+        yield client
+
+
+def test_puller_upserts_each_record_once(completed_run, server, target_dsn, export_token, qa):
     puller = _load_puller()
     run_id = completed_run("wimu-3")
-    calibrations = httpx.get(f"{server}/api/v1/runs/{run_id}/calibrations").json()
+    calibrations = qa.get(f"/api/v1/runs/{run_id}/calibrations").json()
     by_channel = {c["channel"]: c["id"] for c in calibrations}
 
     def review(channel, state):
-        httpx.post(f"{server}/api/v1/calibrations/{by_channel[channel]}/reviews",
-                   json={"state": state, "reviewer": "qa"}).raise_for_status()
+        qa.post(f"/api/v1/calibrations/{by_channel[channel]}/reviews",
+                json={"state": state}).raise_for_status()
 
     review("gyro_z_440", "approved")
     review("gyro_z_2000", "approved")
-    assert puller.pull(server, target_dsn, limit=1) == 2
-    assert puller.pull(server, target_dsn) == 0  # a second pull finds nothing new
+    assert puller.pull(server, target_dsn, export_token, limit=1) == 2
+    assert puller.pull(server, target_dsn, export_token) == 0  # nothing new the second time
     review("gyro_z_2000", "rejected")
-    assert puller.pull(server, target_dsn) == 1
+    assert puller.pull(server, target_dsn, export_token) == 1
     with psycopg.connect(target_dsn) as connection:
         rows = connection.execute("SELECT channel, event, device_serial, sensitivity "
                                   "FROM wimucal_calibrations ORDER BY channel").fetchall()
