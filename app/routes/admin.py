@@ -60,7 +60,7 @@ def create_token(session: SessionDep, admin: AdminUser, body: TokenCreate) -> To
     audit.record(session, admin.username, "token-create", f"token:{token.name}",
                  {"scope": token.scope})
     session.commit()
-    return TokenCreated.model_validate(token).model_copy(update={"token": plaintext})
+    return TokenCreated(**TokenPublic.model_validate(token).model_dump(), token=plaintext)
 
 
 @router.post("/tokens/{name}/revoke", response_model=TokenPublic, responses=NOT_FOUND)
