@@ -32,7 +32,7 @@ from sqlalchemy import insert  # noqa: E402
 
 from app.main import create_app  # noqa: E402
 from app.models import Calibration, CalibrationReview, Device, Run, Station  # noqa: E402
-from app.services import export  # noqa: E402
+from app.services import export, tokens  # noqa: E402
 from app.settings import Settings  # noqa: E402
 
 POSTGRES_ADMIN = "postgresql://postgres@127.0.0.1:5432/test"
@@ -123,7 +123,10 @@ def bench(db: str, units: int, runs_per_unit: int, work_dir: Path) -> dict:
     build_s = time.perf_counter() - start
     rng = random.Random(4)
     total_runs = units * runs_per_unit
-    with TestClient(app) as client:
+    with app.state.session_factory() as session:  # reads need a token, as the puller's do
+        _, api_token = tokens.create_token(session, "bench", "export", "bench")
+        session.commit()
+    with TestClient(app, headers={"Authorization": f"Bearer {api_token}"}) as client:
         client.get("/api/v1/devices/WIMU-00000")  # warm the pool and the caches
         history = time_requests(client, [f"/api/v1/devices/WIMU-{rng.randrange(units):05d}"
                                          for _ in range(REQUESTS)])
