@@ -39,24 +39,28 @@ def figure_json(figure: go.Figure) -> Markup:
     return Markup(text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026"))
 
 
-def staircase_points(steps: list[dict]) -> tuple[list[float], list[float]]:
-    """(time s, commanded rate deg/s) corners of the nominal rate-versus-time staircase."""
-    times_s, rates_dps, t_s = [0.0], [0.0], 0.0
+def staircase_points(steps: list[dict], key: str) -> tuple[list[float], list[float]]:
+    """(time s, value) corners of the nominal staircase of `key` (a rate or a stop angle)."""
+    times_s, values, t_s = [0.0], [0.0], 0.0
     for step, duration_s in zip(steps, step_durations_s(steps)):
         t_s += duration_s - step["dwell_s"]
         times_s.append(t_s)
-        rates_dps.append(step["commanded_rate_dps"])
+        values.append(step[key])
         t_s += step["dwell_s"]
         times_s.append(t_s)
-        rates_dps.append(step["commanded_rate_dps"])
-    return times_s, rates_dps
+        values.append(step[key])
+    return times_s, values
 
 
 def profile_staircase(steps: list[dict]) -> go.Figure:
-    times_s, rates_dps = staircase_points(steps)
-    figure = go.Figure(layout=_layout("time (s)", "table rate (deg/s)", showlegend=False))
-    figure.add_scatter(x=times_s, y=rates_dps, mode="lines", line=dict(color=ACCENT, width=3),
-                       name="nominal table rate")
+    """The rate staircase; for the azimuth program (position moves) the angle it stops at."""
+    moves = any(step.get("stop_angle_deg") is not None for step in steps)
+    key, title = ("stop_angle_deg", "table angle (deg)") if moves else \
+        ("commanded_rate_dps", "table rate (deg/s)")
+    times_s, values = staircase_points(steps, key)
+    figure = go.Figure(layout=_layout("time (s)", title, showlegend=False))
+    figure.add_scatter(x=times_s, y=values, mode="lines", line=dict(color=ACCENT, width=3),
+                       name=title)
     return figure
 
 

@@ -112,6 +112,13 @@ def choices(session: Session, hub) -> dict[str, Any]:
             "orientations": COMMON_ORIENTATIONS, "kinds": RUN_KINDS}
 
 
+def form_feedback(session: Session, form: StartForm) -> dict[str, Any]:
+    """The serial line of a rendered form; a refused serial's message is the field's error."""
+    if form.errors.get("device_serial"):
+        return {"state": "empty"}
+    return serial_feedback(session, form.values["device_serial"])
+
+
 def serial_feedback(session: Session, text: str) -> dict[str, Any]:
     """What the form says under the serial field as soon as it is scanned or typed."""
     if not text.strip():

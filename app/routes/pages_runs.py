@@ -23,7 +23,7 @@ def _redirect(request: Request, url: str) -> Response:
 def _form_page(request: Request, session, hub, form: start_form.StartForm, status_code=200):
     return render(request, "start.html", {
         "section": "start", "form": form, **start_form.choices(session, hub),
-        "feedback": start_form.serial_feedback(session, form.values["device_serial"])},
+        "feedback": start_form.form_feedback(session, form)},
         fragment="_partials/start_form.html", status_code=status_code)
 
 

@@ -28,6 +28,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
                  "--no-first-run", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync"]
 STATION = "lab-1"
+ADMIN, ADMIN_PASSWORD = "lab-admin", "correct horse battery staple"
 # The simulator runs this many simulated seconds per wall second, so the quick profile
 # (about 15 s of table time) completes in a few seconds of test time.
 SIM_TIME_SCALE = 4.0
@@ -70,10 +71,28 @@ class Server:
         self.log = data_dir / "server.log"
         self.process: subprocess.Popen | None = None
 
+    def env(self) -> dict[str, str]:
+        return {**os.environ, "WIMUCAL_DATA_DIR": str(self.data_dir),
+                "WIMUCAL_DATABASE_URL": self.database_url,
+                "WIMUCAL_STATION_TOKENS": json.dumps({STATION: self.token})}
+
+    def add_admin(self) -> None:
+        subprocess.run([sys.executable, "-m", "app.cli", "user", "add", ADMIN, "--role",
+                        "admin", "--password-stdin"], cwd=PROJECT_ROOT, env=self.env(),
+                       input=ADMIN_PASSWORD + "\n", text=True, check=True,
+                       capture_output=True)
+
+    def api(self) -> httpx.Client:
+        """A logged-in REST client (session cookie + CSRF header), as a script would use."""
+        client = httpx.Client(base_url=self.url, timeout=10)
+        me = client.post("/login", data={"username": ADMIN, "password": ADMIN_PASSWORD},
+                         headers={"Accept": "application/json"})
+        me.raise_for_status()
+        client.headers["X-CSRF-Token"] = me.json()["csrf_token"]
+        return client
+
     def start(self) -> None:
-        env = {**os.environ, "WIMUCAL_DATA_DIR": str(self.data_dir),
-               "WIMUCAL_DATABASE_URL": self.database_url,
-               "WIMUCAL_STATION_TOKENS": json.dumps({STATION: self.token})}
+        env = self.env()
         self.process = subprocess.Popen(
             [sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1",
              "--port", str(self.port)], cwd=PROJECT_ROOT, env=env,
@@ -95,7 +114,11 @@ class Server:
             self.process.wait(10)
 
     def station_online(self) -> bool:
-        stations = httpx.get(self.url + "/api/v1/stations", timeout=5).json()
+        api = self.api()
+        try:
+            stations = api.get("/api/v1/stations").json()
+        finally:
+            api.close()
         return any(s["name"] == STATION and s["online"] for s in stations)
 
 
@@ -123,6 +146,7 @@ def page(browser: Browser) -> Page:
 @pytest.fixture
 def server(tmp_path) -> Server:
     server = Server(tmp_path, f"sqlite:///{tmp_path / 'wimucal.db'}", secrets.token_urlsafe(32))
+    server.add_admin()
     server.start()
     yield server
     server.stop()

@@ -2,7 +2,6 @@
 reloading, open the results, approve as QA, and find the value in the production export."""
 from __future__ import annotations
 
-import httpx
 from playwright.sync_api import Page, expect
 
 from tests.pages.conftest import STATION, screenshot
@@ -67,7 +66,7 @@ def test_start_watch_review_approve_export(page: Page, server, station):
     expect(page.locator("#trend-zero_offset_lsb .main-svg").first).to_be_visible()
     screenshot(page, "07-device")
 
-    export = httpx.get(server.url + "/api/v1/export/calibrations", timeout=10).json()
+    export = server.api().get("/api/v1/export/calibrations").json()
     records = [r for r in export["records"] if r["calibration_id"] == calibration_id]
     assert [r["event"] for r in records] == ["approved"]
     assert records[0]["device_serial"] == SERIAL

@@ -2,7 +2,6 @@
 operator reloading after the restart, and its abort button stops the run."""
 from __future__ import annotations
 
-import httpx
 from playwright.sync_api import Page, expect
 
 from tests.pages.conftest import STATION, screenshot, wait_until
@@ -11,9 +10,9 @@ STEP_ROWS = "#live-steps tr[data-step-index]"
 
 
 def test_reload_restart_and_abort(page: Page, server, station):
-    run = httpx.post(server.url + "/api/v1/runs", timeout=10, json={
+    run = server.api().post("/api/v1/runs", json={
         "station": STATION, "device_serial": "WIMU-0100", "profile": "gyrfine",
-        "orientation": "+z", "operator": "Ann Operator"}).json()
+        "orientation": "+z"}).json()
     page.goto(f"{server.url}/runs/{run['id']}/live")
     wait_until(lambda: page.locator(STEP_ROWS).count() >= 2, 60, "two steps on the live page")
 
@@ -46,6 +45,6 @@ def test_reload_restart_and_abort(page: Page, server, station):
     expect(page.get_by_test_id("abort-result")).to_contain_text("Abort sent")
     expect(page.get_by_test_id("run-final")).to_have_attribute("data-outcome", "aborted",
                                                                timeout=30_000)
-    assert httpx.get(f"{server.url}/api/v1/runs/{run['id']}", timeout=10).json()["status"] \
+    assert server.api().get(f"/api/v1/runs/{run['id']}").json()["status"] \
         == "aborted"
     screenshot(page, "10-live-aborted")

@@ -2,7 +2,6 @@
 malformed values, an offline station, a busy one. Also the reference pages' screenshots."""
 from __future__ import annotations
 
-import httpx
 from playwright.sync_api import Page, expect
 
 from tests.pages.conftest import STATION, screenshot
@@ -25,7 +24,7 @@ def test_errors_and_an_offline_station(page: Page, server):
     expect(page.get_by_test_id("error-orientation")).to_contain_text("+x -x +y -y +z -z")
     expect(page.get_by_test_id("error-radius_m")).to_contain_text("radius in metres")
     screenshot(page, "11-start-form-errors")
-    runs = httpx.get(server.url + "/api/v1/runs", timeout=10).json()
+    runs = server.api().get("/api/v1/runs").json()
     assert runs == []  # nothing refused left a run behind
 
     for path, name in (("/stations", "12-stations"), ("/profiles", "13-profiles"),
@@ -36,12 +35,12 @@ def test_errors_and_an_offline_station(page: Page, server):
 
 
 def test_a_busy_station_is_refused(page: Page, server, station):
-    run = httpx.post(server.url + "/api/v1/runs", timeout=10, json={
+    run = server.api().post("/api/v1/runs", json={
         "station": STATION, "device_serial": "WIMU-0200", "profile": "gyrfine",
-        "orientation": "+z", "operator": "Ann Operator"}).json()
+        "orientation": "+z"}).json()
     page.goto(server.url + f"/runs/new?station={STATION}")
     page.fill("#device_serial", "WIMU-0201")
     page.fill("#operator", "Ben Operator")
     page.get_by_test_id("start").click()
     expect(page.get_by_test_id("error-station")).to_contain_text(f"busy with run {run['id']}")
-    httpx.post(f"{server.url}/api/v1/runs/{run['id']}/abort", timeout=10, json={})
+    server.api().post(f"/api/v1/runs/{run['id']}/abort", json={})
