@@ -152,6 +152,8 @@ class Status(_Message):
     accelerating: bool = False
     step_index: int | None = None
     steps_total: int | None = None
+    steps_written: int | None = None     # steps closed and on the agent's disk
+    elapsed_s: float | None = None       # wall time since the run started
     estop: bool = False
     packets_accepted: int = Field(0, ge=0)
     packets_rejected: dict[str, int] = Field(default_factory=dict, max_length=64)
@@ -178,6 +180,7 @@ class RunFinished(_Message):
     outcome: Literal["completed", "aborted", "error"]
     reason: Text = ""
     steps_total: int = Field(ge=0)       # steps the agent captured and sent
+    header: dict[str, Any] | None = None  # the final run.json header (outcome, packet counts)
 
 
 class AgentError(_Message):

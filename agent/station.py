@@ -1,0 +1,203 @@
+"""The station agent: one turntable PC's worker, run by the server over the link.
+
+It dials out (lab PCs sit behind firewalls), and on a `start` opens the turntable controller
+and base station by their port URLs, runs one Capture in a worker thread into
+DATA_DIR/runs/run-<id>/, and forwards the capture's status (throttled, unspooled) and its
+steps and end (spooled, acknowledged) through the link. One run at a time: a second start is
+refused with a run_finished "error" saying which run is busy. Teardown always runs: the table
+is told to stop and both ports are closed, whatever ended the run.
+"""
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import logging
+import threading
+import time
+from pathlib import Path
+
+from agent.capture import Capture, CapturedStep, CaptureRequest
+from agent.devices.base_station import TinyOsBaseStation
+from agent.devices.interfaces import DeviceError
+from agent.devices.microlynx import MicroLynx
+from agent.link import Link
+from agent.protocol import (Abort, RunFinished, RunStarted, Samples, Start, Status,
+                            StepMessage)
+from agent.spool import Spool
+
+log = logging.getLogger(__name__)
+
+_STATUS_FIELDS = frozenset(Status.model_fields) - {"type", "run_id"}
+
+
+def software_version() -> str:
+    try:
+        return importlib.metadata.version("wimucal")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+class _ActiveRun:
+    """The run being captured: its id, its capture once built, and an early abort."""
+
+    def __init__(self, command: Start, run_dir: Path) -> None:
+        self.command = command
+        self.run_dir = run_dir
+        self.capture: Capture | None = None
+        self.abort_reason: str | None = None
+        self.started_sent = False
+
+
+class StationAgent:
+    def __init__(self, server_url: str, token: str, turntable_url: str,
+                 base_station_url: str, data_dir: Path, station_name: str | None = None,
+                 **link_options) -> None:
+        self.turntable_url = turntable_url
+        self.base_station_url = base_station_url
+        self.data_dir = Path(data_dir)
+        self.runs_dir = self.data_dir / "runs"
+        self.station_name = station_name
+        self._lock = threading.Lock()
+        self._active: _ActiveRun | None = None
+        self._worker: threading.Thread | None = None
+        self.link = Link(server_url, token, Spool(self.data_dir / "spool"),
+                         on_command=self._on_command, station_name=station_name,
+                         software_version=software_version(),
+                         active_run_id=self.active_run_id, **link_options)
+
+    def active_run_id(self) -> int | None:
+        with self._lock:
+            return self._active.command.run_id if self._active else None
+
+    def start(self) -> None:
+        self.link.start()
+
+    def stop(self, reason: str = "agent stopping", flush_timeout_s: float = 5.0) -> None:
+        """Abort any run (teardown runs), give the link a moment to upload, then stop it."""
+        with self._lock:
+            active, worker = self._active, self._worker
+        if active is not None:
+            self._abort(active, reason)
+        if worker is not None:
+            worker.join()
+        if self.link.online.is_set():
+            # What is not acknowledged by then stays in the spool for the next start.
+            self._wait_spool_empty(flush_timeout_s)
+        self.link.stop()
+
+    def _wait_spool_empty(self, timeout_s: float) -> None:
+        deadline_s = time.monotonic() + timeout_s
+        while len(self.link.spool) and time.monotonic() < deadline_s:
+            time.sleep(0.05)
+
+    # -- commands from the server ----------------------------------------------------------
+
+    def _on_command(self, command: Start | Abort) -> None:
+        if isinstance(command, Abort):
+            with self._lock:
+                active = self._active
+            if active is not None and active.command.run_id == command.run_id:
+                self._abort(active, command.reason or "aborted from the server")
+            else:
+                log.warning("abort for run %s ignored: it is not running here", command.run_id)
+            return
+        with self._lock:
+            busy = self._active
+            if busy is None:
+                self._active = _ActiveRun(command, self.runs_dir / f"run-{command.run_id}")
+                self._worker = threading.Thread(target=self._run, args=(self._active,),
+                                                name=f"run-{command.run_id}", daemon=True)
+                self._worker.start()
+                return
+        self.link.send(RunFinished(run_id=command.run_id, outcome="error", steps_total=0,
+                                   reason=f"refused: station is busy with run "
+                                          f"{busy.command.run_id}"))
+
+    def _abort(self, active: _ActiveRun, reason: str) -> None:
+        with self._lock:
+            active.abort_reason = active.abort_reason or reason
+            capture = active.capture
+        if capture is not None:
+            capture.abort(reason)
+
+    # -- one run, in the worker thread -----------------------------------------------------
+
+    def _run(self, active: _ActiveRun) -> None:
+        command = active.command
+        turntable = base_station = None
+        outcome, reason, steps = "error", "capture failed", 0
+        try:
+            turntable = MicroLynx(self.turntable_url)
+            log.info("run %s: turntable %s", command.run_id, turntable.open())
+            base_station = TinyOsBaseStation(self.base_station_url)
+            request = CaptureRequest(profile=command.profile, device_serial=command.device_serial,
+                                     orientation=command.orientation, radius_m=command.radius_m,
+                                     operator=command.operator, station=self.station_name
+                                     or self.link.station or "", run_id=str(command.run_id))
+            capture = Capture(turntable, base_station, request, active.run_dir,
+                              on_status=lambda status: self._on_status(active, status),
+                              on_step=lambda step: self._on_step(active, step))
+            with self._lock:
+                active.capture = capture
+                early_abort = active.abort_reason
+            if early_abort is not None:
+                outcome, reason = "aborted", early_abort
+            else:
+                result = capture.run()
+                outcome, reason, steps = result.outcome, result.reason or "", result.steps
+        except (DeviceError, ValueError) as exc:
+            reason = str(exc)
+        except Exception as exc:  # noqa: BLE001 - any failure must still end the run on the server
+            log.exception("run %s failed", command.run_id)
+            reason = f"agent failure: {exc.__class__.__name__}: {exc}"
+        finally:
+            # Teardown always runs: the table first (safety), then the ports.
+            if turntable is not None:
+                turntable.stop()
+                turntable.close()
+            if base_station is not None:
+                base_station.close()
+            self._finish(active, outcome, reason, steps)
+
+    def _header(self, active: _ActiveRun) -> dict | None:
+        try:
+            return json.loads((active.run_dir / "run.json").read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return None
+
+    def _send_started(self, active: _ActiveRun) -> None:
+        # The capture writes run.json before its first status or step; it is the header.
+        if not active.started_sent:
+            header = self._header(active)
+            if header is not None:
+                self.link.send(RunStarted(run_id=active.command.run_id, header=header))
+                active.started_sent = True
+
+    def _on_status(self, active: _ActiveRun, status: dict) -> None:
+        self._send_started(active)
+        self.link.send_status(Status(run_id=active.command.run_id,
+                                     **{k: v for k, v in status.items() if k in _STATUS_FIELDS}))
+
+    def _on_step(self, active: _ActiveRun, step: CapturedStep) -> None:
+        self._send_started(active)
+        # The step's own fields in run.json (e.g. the azimuth stop angle) travel as `extra`.
+        entry = next((s for s in (self._header(active) or {}).get("steps", [])
+                      if s.get("index") == step.index), {})
+        extra = {k: v for k, v in entry.items() if k not in ("index", "commanded_rate_dps")}
+        self.link.send(StepMessage(
+            run_id=active.command.run_id, index=step.index,
+            commanded_rate_dps=step.commanded_rate_dps,
+            samples=Samples.from_arrays(step.t_s, step.table_rate_dps, step.codes),
+            extra=extra))
+
+    def _finish(self, active: _ActiveRun, outcome: str, reason: str, steps: int) -> None:
+        self._send_started(active)
+        self.link.send(RunFinished(run_id=active.command.run_id, outcome=outcome,
+                                   reason=reason[:2000], steps_total=steps,
+                                   header=self._header(active) if active.started_sent
+                                   else None))
+        log.info("run %s %s%s (%d steps)", active.command.run_id, outcome,
+                 f": {reason}" if reason else "", steps)
+        with self._lock:
+            self._active = None
+        self.link.send_status(Status(state="idle"))

@@ -1,0 +1,11 @@
+"""The agents' websocket, `/agent/ws` (docs/agent-protocol.md); the hub does the work."""
+from __future__ import annotations
+
+from fastapi import APIRouter, WebSocket
+
+router = APIRouter()
+
+
+@router.websocket("/agent/ws")
+async def serve_agent(websocket: WebSocket) -> None:
+    await websocket.app.state.hub.serve_agent(websocket)
