@@ -48,9 +48,10 @@ _SEQUENCE_MODULO = 65536
 _POLL_S = 0.05
 # After the program's DONE, how long (wall) the last step may wait for its samples to arrive.
 _FINAL_SAMPLES_WAIT_S = 1.0
-# Bursts the device clock remembers: the freshest sets "now", all of them the clock's rate
-# against the wall clock (recent ones only, so a backlog read at the start is soon forgotten).
-_RECENT_BURSTS = 8
+# Bursts the device clock remembers (about a second of the simulator's chunks): the oldest
+# and newest give the clock's rate against the wall clock, the least delayed one "now".
+# Recent ones only, so a backlog read at the start is soon forgotten.
+_RECENT_BURSTS = 64
 # Shorter wall spans measure burst jitter rather than the clock's rate: no extrapolation.
 _MIN_RATE_SPAN_WALL_S = 0.05
 # Before the program starts, samples the port buffered while nobody read are discarded: a
@@ -151,7 +152,11 @@ class _DeviceClock:
         return t_s
 
     def now_s(self, wall_s: float) -> float:
-        """WIMU time at wall_s: the freshest burst, advanced at the clock's recent rate."""
+        """WIMU time at wall_s: every recent burst advanced at the clock's rate; the latest.
+
+        A burst can only arrive after its samples were taken, so each one advanced to wall_s
+        is a lower bound on the WIMU's time then; the largest is the best.
+        """
         if not self._recent:
             return 0.0
         oldest_wall_s, oldest_device_s = self._recent[0]
@@ -163,30 +168,35 @@ class _DeviceClock:
                    for burst_wall_s, device_s in self._recent)
 
 
-class _SamplePump(threading.Thread):
-    """Reads the base station on its own thread, so neither stream waits for the other."""
+class _Pump(threading.Thread):
+    """Reads one device on its own thread and stamps what arrives with the wall time.
 
-    def __init__(self, base_station: BaseStationReader) -> None:
-        super().__init__(name="capture-samples", daemon=True)
-        self.base_station = base_station
-        # (arrival wall_s, samples) bursts, or the DeviceError that ended the stream.
-        self.bursts: queue.SimpleQueue[tuple[float, list[WimuSample]] | DeviceError] = (
-            queue.SimpleQueue())
+    Stamping on arrival, not when the capture gets round to it (a step file's fsync can
+    take milliseconds), keeps the device clock's estimate of each event honest.
+    """
+
+    def __init__(self, source: str, read: Callable[[float], object],
+                 events: queue.SimpleQueue) -> None:
+        super().__init__(name=f"capture-{source}", daemon=True)
+        self.source = source
+        self.read = read
+        self.events = events
         self._stopping = threading.Event()
 
     def run(self) -> None:
         while not self._stopping.is_set():
             try:
-                samples = self.base_station.read_samples(_POLL_S)
+                item = self.read(_POLL_S)
             except DeviceError as exc:
-                self.bursts.put(exc)
+                self.events.put((self.source, time.monotonic(), exc))
                 return
-            if samples:
-                self.bursts.put((time.monotonic(), samples))
+            if item:
+                self.events.put((self.source, time.monotonic(), item))
 
     def stop(self) -> None:
         self._stopping.set()
-        self.join()
+        if self.is_alive():
+            self.join()
 
 
 class _StepWindow:
@@ -275,18 +285,23 @@ class Capture:
         self._unit_id: int | None = None
         self._last_report_wall_s = -math.inf
         self._writer = RunDirWriter(self.run_dir, self._header())
-        pump = _SamplePump(self.base_station)
+        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        pumps = [_Pump("base station", self.base_station.read_samples, self._events),
+                 _Pump("turntable", self.turntable.read_status, self._events)]
         outcome, reason = "error", "capture failed"
         try:
-            pump.start()
-            outcome, reason = self._follow_program(pump)
-            self._finish_closing_steps(pump)
+            self._start_program()
+            for pump in pumps:
+                pump.start()
+            outcome, reason = self._follow_program()
+            self._finish_closing_steps()
         except _RunEnded as ended:
             outcome, reason = ended.outcome, ended.reason
         finally:
-            # Teardown always runs: the table first (safety), then the sample thread.
+            # Teardown always runs. The pumps first: the driver has one caller at a time.
+            for pump in pumps:
+                pump.stop()
             self.turntable.stop()
-            pump.stop()
             self._write_ready_steps(every=True)
             counts = self._run_counts()
             self._writer.update(outcome=outcome, reason=reason, finished_at=_utc_now(),
@@ -334,7 +349,7 @@ class Capture:
             "software_version": _software_version(),
         }
 
-    def _follow_program(self, pump: _SamplePump) -> tuple[str, str | None]:
+    def _start_program(self) -> None:
         try:
             if self.profile.needs_radius:
                 # The MicroLYNX sets a user variable with `NAME = value`; the controller
@@ -342,34 +357,40 @@ class Capture:
                 self.turntable.command(f"{RADIUS_VARIABLE} = {self.request.radius_m:.6g}")
             self.turntable.start_program(self.profile.program)
         except DeviceUnplugged as exc:
-            raise _RunEnded("error", f"turntable controller unplugged: {exc}") from exc
+            raise _RunEnded("error", f"turntable unplugged: {exc}") from exc
         except DeviceError as exc:
             raise _RunEnded("error", f"turntable controller: {exc}") from exc
+
+    def _follow_program(self) -> tuple[str, str | None]:
         last_status_wall_s = time.monotonic()
         while True:
             if self._aborted.is_set():
                 raise _RunEnded("aborted", self._abort_reason)
-            status = self._read_status()
-            now_wall_s = time.monotonic()
-            # Samples that arrived while we waited were taken before this status came.
-            self._drain(pump)
-            if status is None:
-                if now_wall_s - last_status_wall_s > self.status_timeout_s:
-                    raise _RunEnded("error", self._silence_reason())
-            else:
-                last_status_wall_s = now_wall_s
-                if self._on_table_status(status, self._clock.now_s(now_wall_s)):
+            try:
+                source, wall_s, item = self._events.get(timeout=_POLL_S)
+            except queue.Empty:
+                source = None
+            if source == "turntable":
+                last_status_wall_s = wall_s
+                if self._on_event(source, wall_s, item):
                     return "completed", None
+            elif source is not None:
+                self._on_event(source, wall_s, item)
+            if time.monotonic() - last_status_wall_s > self.status_timeout_s:
+                raise _RunEnded("error", self._silence_reason())
             self._write_ready_steps()
             self._report()
 
-    def _read_status(self) -> TableStatus | None:
-        try:
-            return self.turntable.read_status(_POLL_S)
-        except DeviceUnplugged as exc:
-            raise _RunEnded("error", f"turntable controller unplugged: {exc}") from exc
-        except DeviceError as exc:
-            raise _RunEnded("error", f"turntable controller: {exc}") from exc
+    def _on_event(self, source: str, wall_s: float, item) -> bool:
+        """One pump event; True when it is the status that ends the program."""
+        if isinstance(item, DeviceUnplugged):
+            raise _RunEnded("error", f"{source} unplugged: {item}")
+        if isinstance(item, DeviceError):
+            raise _RunEnded("error", f"{source}: {item}")
+        if source == "turntable":
+            return self._on_table_status(item, self._clock.now_s(wall_s))
+        self._on_samples(wall_s, item)
+        return False
 
     def _silence_reason(self) -> str:
         # The MicroLYNX driver counts the lines it could not read; many of them mean line
@@ -381,18 +402,6 @@ class Capture:
                     f"cable and the baud rate)")
         return (f"turntable controller silent: no status line for {self.status_timeout_s:g} s "
                 f"(expected one per status period while a program runs)")
-
-    def _drain(self, pump: _SamplePump) -> None:
-        while True:
-            try:
-                burst = pump.bursts.get_nowait()
-            except queue.Empty:
-                return
-            if isinstance(burst, DeviceUnplugged):
-                raise _RunEnded("error", f"base station unplugged: {burst}")
-            if isinstance(burst, DeviceError):
-                raise _RunEnded("error", f"base station: {burst}")
-            self._on_samples(*burst)
 
     def _on_samples(self, wall_s: float, samples: list[WimuSample]) -> None:
         if self._unit_id is None:
@@ -447,12 +456,16 @@ class Capture:
             # those that arrive before the controller's status line for it.
             self._open = _StepWindow(step.index + 1, 0.0, step.keep_until_s)
 
-    def _finish_closing_steps(self, pump: _SamplePump) -> None:
+    def _finish_closing_steps(self) -> None:
         """After DONE: let the samples of the last step arrive, then write it."""
         deadline_s = time.monotonic() + _FINAL_SAMPLES_WAIT_S
         while self._closing and time.monotonic() < deadline_s:
-            time.sleep(_POLL_S / 5)
-            self._drain(pump)
+            try:
+                source, wall_s, item = self._events.get(timeout=_POLL_S)
+            except queue.Empty:
+                continue
+            if source != "turntable":
+                self._on_event(source, wall_s, item)
             self._write_ready_steps()
 
     def _write_ready_steps(self, every: bool = False) -> None:
