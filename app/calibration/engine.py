@@ -99,8 +99,8 @@ def _json_safe(value):
     return value
 
 
-def run_stimuli(run: RunData) -> np.ndarray:
-    """x of every step, along the aligned axis's positive direction.
+def run_stimuli(run: RunData) -> tuple[np.ndarray, list[str]]:
+    """x of every step along the aligned axis's positive direction, and its rate's source.
 
     For a rate run x = aligned_sign * table rate, so a unit mounted upside down still gets a
     positive sensitivity for its own axis; centripetal_sign already does this for a radius.
@@ -111,8 +111,10 @@ def run_stimuli(run: RunData) -> np.ndarray:
         raise CalibrationError(f"{run.path / 'run.json'}: stimulus {stimulus!r} is not a "
                                "calibration run (expected 'rate' or 'centripetal')")
     sign = 1 if stimulus == "centripetal" else int(header.get("aligned_sign") or 1)
-    return np.array([sign * step_stimulus(s.table_rate_dps, stimulus, header.get("radius_m"),
-                                          header.get("centripetal_sign")) for s in run.steps])
+    pairs = [step_stimulus(s.table_rate_dps, s.commanded_rate_dps, stimulus,
+                           header.get("radius_m"), header.get("centripetal_sign"))
+             for s in run.steps]
+    return np.array([sign * x for x, _ in pairs]), [source for _, source in pairs]
 
 
 def find_linear_range(x: np.ndarray, stats: list[StepStats], method: str,
@@ -140,10 +142,11 @@ def zero_dwell(x: np.ndarray, codes: list[np.ndarray], in_range: np.ndarray) -> 
     return codes[longest][~glitch_mask(codes[longest])]
 
 
-def step_table(run: RunData, x: np.ndarray, stats: list[StepStats], fit: LineFit,
-               linear: LinearRange) -> list[dict]:
+def step_table(run: RunData, x: np.ndarray, sources: list[str], stats: list[StepStats],
+               fit: LineFit, linear: LinearRange) -> list[dict]:
     residual = np.array([s.mean_lsb for s in stats]) - fit.predict(x)
-    return [{"index": step.index, "stimulus": float(x[i]), "mean_lsb": s.mean_lsb,
+    return [{"index": step.index, "stimulus": float(x[i]), "stimulus_source": sources[i],
+             "mean_lsb": s.mean_lsb,
              "std_lsb": s.std_lsb, "stderr_lsb": s.stderr_lsb, "n": s.n, "glitches": s.glitches,
              "saturated": s.saturated, "residual_lsb": float(residual[i]),
              "used": bool(linear.in_range[i]), "excluded_reason": linear.excluded.get(i)}
@@ -161,10 +164,11 @@ def borrowed_range(stats: list[StepStats], reference: ChannelCalibration) -> Lin
     return linear
 
 
-def calibrate_channel(run: RunData, name: str, x: np.ndarray, *, method: str = "robust",
+def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str], *,
+                      method: str = "robust",
                       threshold: float | None = None, radius_tolerance_m: float | None = None,
                       range_of: ChannelCalibration | None = None) -> ChannelCalibration:
-    """One channel of a run, given the steps' stimuli x (see run_stimuli).
+    """One channel of a run, given the steps' stimuli x and their sources (run_stimuli).
 
     range_of: take the linear range from that channel's calibration instead of finding one.
     """
@@ -221,7 +225,7 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, *, method: str = "
         chi2=fit.chi2, dof=fit.dof, n_steps_used=int(used.sum()),
         steps_excluded=[{"index": run.steps[i].index, "reason": reason}
                         for i, reason in sorted(linear.excluded.items())],
-        steps=step_table(run, x, stats, fit, linear), bias=bias, noise=noise, radius=radius,
+        steps=step_table(run, x, sources, stats, fit, linear), bias=bias, noise=noise, radius=radius,
         sample_rate_hz=sample_rate_hz,
         range_from_channel=range_of.channel if range_of is not None else None)
 
@@ -270,7 +274,7 @@ def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | No
     """Calibrate the named channels, or every channel whose kind the stimulus excites."""
     if method not in METHODS:
         raise CalibrationError(f"method {method!r}: expected one of {', '.join(METHODS)}")
-    x = run_stimuli(run)
+    x, sources = run_stimuli(run)
     kind = STIMULUS_KIND[run.header["stimulus"]]
     for name in channels or []:
         found = run.channels[run.channel_index(name)]
@@ -284,7 +288,7 @@ def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | No
     calibrations, unresolved = [], {}
     for name in channels:
         try:
-            calibrations.append(calibrate_channel(run, name, x, method=method, threshold=threshold,
+            calibrations.append(calibrate_channel(run, name, x, sources, method=method, threshold=threshold,
                                                   radius_tolerance_m=radius_tolerance_m))
         except CalibrationError as exc:
             unresolved[name] = exc
@@ -297,7 +301,7 @@ def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | No
         reference = next((c for c in members if channel_axis_family(c.channel)[0] == axis), None)
         if reference is None:
             raise error
-        calibrations.append(calibrate_channel(run, name, x, method=method, threshold=threshold,
+        calibrations.append(calibrate_channel(run, name, x, sources, method=method, threshold=threshold,
                                               radius_tolerance_m=radius_tolerance_m,
                                               range_of=reference))
     order = {name: i for i, name in enumerate(channels)}

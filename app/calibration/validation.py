@@ -11,25 +11,23 @@ import numpy as np
 
 from agent.rundir import StepData
 
-# A spike is a lone sample this many robust sigmas of the sample-to-sample change away from
-# both neighbours. Whole-step median rules do not fit here: the rate ramps within a step.
+# A spike is a lone sample this many robust sigmas off the line through its two neighbours.
+# Whole-step median rules do not fit here (the rate ramps within a step), and neither does
+# "far from both neighbours": on a ramp the neighbours differ by tens of lsb themselves.
 SPIKE_MADS = 8.0
-MIN_DIFF_SCALE_LSB = 1.4826
+MIN_SCALE_LSB = 1.0
 
 
 def spike_mask(codes: np.ndarray) -> np.ndarray:
-    """True for single-sample glitches: far from both neighbours, which agree with each other."""
+    """True for single-sample glitches: off the line through both neighbours, on one side."""
     codes = np.asarray(codes, dtype=np.float64)
     mask = np.zeros(codes.size, dtype=bool)
     if codes.size < 3:
         return mask
-    diff = np.diff(codes)
-    scale = max(1.4826 * np.median(np.abs(diff - np.median(diff))), MIN_DIFF_SCALE_LSB)
-    limit = SPIKE_MADS * scale
     left, right = codes[1:-1] - codes[:-2], codes[1:-1] - codes[2:]
-    neighbours = np.abs(codes[2:] - codes[:-2])
-    mask[1:-1] = ((np.abs(left) > limit) & (np.abs(right) > limit)
-                  & (np.sign(left) == np.sign(right)) & (neighbours <= limit))
+    bend = (left + right) / 2  # distance from the neighbours' midpoint
+    scale = max(1.4826 * np.median(np.abs(bend - np.median(bend))), MIN_SCALE_LSB)
+    mask[1:-1] = (np.abs(bend) > SPIKE_MADS * scale) & (np.sign(left) == np.sign(right))
     return mask
 
 
@@ -46,13 +44,15 @@ def integrated_angle_deg(t_s: np.ndarray, codes: np.ndarray, zero_offset_lsb: fl
 
 def azimuth_errors(steps: list[StepData], stop_angles_deg: list[float], column: int,
                    datasheet: tuple[float, float], calibrated: tuple[float, float],
-                   axis_sign: int = 1, start_angle_deg: float = 0.0) -> list[dict]:
+                   axis_sign: int = 1) -> list[dict]:
     """Angle error at each stop for two conversions, each (zero_offset_lsb, sensitivity)."""
     t_s = np.concatenate([s.t_s for s in steps])
     codes = np.concatenate([s.codes[:, column] for s in steps])
     ends = np.cumsum([s.t_s.size for s in steps]) - 1
-    angles = {name: start_angle_deg + integrated_angle_deg(t_s, codes, *conversion, axis_sign)
-              for name, conversion in (("datasheet", datasheet), ("calibrated", calibrated))}
+    angles = {}
+    for name, conversion in (("datasheet", datasheet), ("calibrated", calibrated)):
+        angle = integrated_angle_deg(t_s, codes, *conversion, axis_sign)
+        angles[name] = stop_angles_deg[0] + angle - angle[ends[0]]
     rows = []
     for step, stop_deg, end in zip(steps, stop_angles_deg, ends):
         row = {"index": step.index, "stop_angle_deg": stop_deg}

@@ -5,7 +5,7 @@ import pytest
 from app.calibration.fit import wls_line
 from app.calibration.metrics import Estimate, asymmetry_pct, nonlinearity_pct_fs, radius_share, ratio
 from app.calibration.step_stats import glitch_mask, rounding_error_lsb, step_statistics
-from app.calibration.stimulus import centripetal_stimulus_g, rate_stimulus_dps
+from app.calibration.stimulus import centripetal_g, dwell_rate_dps
 
 
 def noisy(mean, sigma, n=400, seed=0):
@@ -95,8 +95,15 @@ def test_ratio_and_radius_share():
     assert share["radius_share_of_variance"] == pytest.approx(0.256 ** 2 / (0.256 ** 2 + 0.01))
 
 
-def test_stimuli():
-    assert rate_stimulus_dps(np.array([99.0, 101.0])) == 100.0
+@pytest.mark.parametrize("reported, commanded, expected", [
+    ([299.96, 300.01, 302.2, 300.05], 300.0, (300.0, "commanded")),   # ripple, a held transient
+    ([298.9, 299.0, 299.1], 300.0, (299.0, "reported")),              # the table ran 0.3 % slow
+    ([], 100.0, (100.0, "commanded")),
+])
+def test_dwell_rate(reported, commanded, expected):
+    assert dwell_rate_dps(np.array(reported), commanded) == expected
+
+
+def test_centripetal_stimulus():
     # 1 rev/s at 0.2 m: w^2 r = 7.896 m/s^2 = 0.8052 g; the sign says which way the axis points
-    w_dps = np.full(3, 360.0)
-    assert centripetal_stimulus_g(w_dps, 0.2, -1) == pytest.approx(-(2 * np.pi) ** 2 * 0.2 / 9.80665)
+    assert centripetal_g(360.0, 0.2, -1) == pytest.approx(-(2 * np.pi) ** 2 * 0.2 / 9.80665)

@@ -1,0 +1,128 @@
+"""The paper's Table II units, end to end: simulated station on ptys -> capture -> run dir on
+disk -> engine; then their azimuth validation (Table III) through the simulated program.
+
+Each "Test n" of Table II is one gyro axis; here it is the z axis (4.5X output, gyro_z_440) of
+its own simulated unit mounted +z. The units are given the paper's offset and sensitivity and
+made linear and drift-free on that output (no cubic, bias walk or temperature coefficient):
+the paper reports only a line, and a walk or drift is not white step noise, so a standard error
+cannot cover it (docs/calibration.md). The packets carry glitches, which the engine screens.
+"""
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from agent.capture import Capture, CaptureRequest
+from agent.devices.base_station import TinyOsBaseStation
+from agent.devices.microlynx import MicroLynx
+from agent.rundir import read_run_dir
+from agent.sim.station import SimulatedStation
+from agent.sim.wimu import UnitTruth
+from app.calibration import azimuth_errors, calibrate_run
+from app.calibration.datasheet import datasheet_conversion
+
+CHANNEL = "gyro_z_440"
+# Table II: (zero offset [lsb], sensitivity [lsb/(deg/s)]) of Tests 1..6
+TABLE_II = [(2211.265489, 1.740461), (2378.852656, 3.702272), (2192.587658, 3.803676),
+            (2169.163836, 3.668113), (2285.943634, 3.761703), (2243.469107, 1.799089)]
+# Table III, datasheet column, at the 180, 360 and final 0 degree stops (its steps 2, 4, 6)
+TABLE_III_DATASHEET_DEG = [(89, 174, 7), (689, 1581, 1894), (154, 259, -196), (-31, -165, -821),
+                           (-104, -264, -918), (-119, -169, -477)]
+# Scheduling delays of a loaded machine (a few ms) must stay well inside the settle time, and
+# the azimuth integral needs every sample at its own time: at 10x on a busy machine a late
+# simulator thread costs up to tenths of a degree per move, at 4x none was seen.
+RATE_TIME_SCALE = 10.0
+AZIMUTH_TIME_SCALE = 4.0
+SAMPLE_RATE_HZ = 200.0
+GLITCH_P = 0.002
+PARALLEL_UNITS = 3
+
+
+def table_ii_unit(test: int) -> UnitTruth:
+    truth = UnitTruth.from_seed(900 + test, serial=f"TABLE2-TEST{test}")
+    ch = truth.channels[CHANNEL]
+    ch.offset_lsb, ch.sensitivity_lsb_per_unit = TABLE_II[test - 1]
+    ch.cubic_lsb_per_unit3 = ch.bias_walk_lsb_per_rts = ch.temp_coeff_lsb_per_degC = 0.0
+    return truth
+
+
+def capture(station: SimulatedStation, profile: str, run_dir):
+    turntable = MicroLynx(station.turntable_path, answer_timeout_s=0.5)
+    turntable.open()
+    base_station = TinyOsBaseStation(station.base_station_path)
+    try:
+        result = Capture(turntable, base_station, CaptureRequest(profile, station.truth.serial),
+                         run_dir, sample_rate_hz=SAMPLE_RATE_HZ).run()
+    finally:
+        base_station.close()
+        turntable.close()
+    assert result.outcome == "completed", result.reason
+    return read_run_dir(run_dir)
+
+
+def unit_runs_for(test: int, base) -> tuple:
+    truth = table_ii_unit(test)
+    runs = []
+    for profile, time_scale in (("quick", RATE_TIME_SCALE), ("azimuth", AZIMUTH_TIME_SCALE)):
+        with SimulatedStation(truth, time_scale=time_scale, sample_rate_hz=SAMPLE_RATE_HZ,
+                              noise_seed=test) as station:
+            station.base_station.set_faults(glitch_p=GLITCH_P)
+            runs.append(capture(station, profile, base / f"test{test}-{profile}"))
+    return (test, truth, *runs)
+
+
+@pytest.fixture(scope="module")
+def all_unit_runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("table2")
+    with ThreadPoolExecutor(PARALLEL_UNITS) as pool:
+        return {r[0]: r for r in pool.map(lambda t: unit_runs_for(t, base), range(1, 7))}
+
+
+@pytest.fixture(params=range(1, 7), ids=lambda t: f"test{t}")
+def unit_runs(request, all_unit_runs):
+    return all_unit_runs[request.param]
+
+
+def test_table_ii_values_are_recovered_within_three_standard_errors(unit_runs):
+    test, truth, rate_run, _ = unit_runs
+    c = calibrate_run(rate_run, channels=[CHANNEL])[0]
+    offset_lsb, sensitivity = TABLE_II[test - 1]
+    # The gyro's g-sensitivity adds a constant rate under 1 g: part of the zero offset the
+    # unit really shows at rest on a level table.
+    g_rate_dps = truth.gyro_g_sensitivity_dps_per_g[2] @ np.array([0.0, 0.0, 1.0])
+    expected_offset_lsb = offset_lsb + sensitivity * g_rate_dps
+    assert abs(c.zero_offset_lsb - expected_offset_lsb) <= 3 * c.zero_offset_stderr
+    assert abs(c.sensitivity - sensitivity) <= 3 * c.sensitivity_stderr
+    assert c.n_steps_used == len(rate_run.steps)
+
+
+def test_azimuth_validation_calibrated_within_a_degree_datasheet_as_wrong_as_the_paper(unit_runs):
+    test, truth, rate_run, azimuth_run = unit_runs
+    c = calibrate_run(rate_run, channels=[CHANNEL])[0]
+    stops = [s["stop_angle_deg"] for s in azimuth_run.header["steps"]]
+    rows = azimuth_errors(azimuth_run.steps, stops, azimuth_run.channel_index(CHANNEL),
+                          datasheet_conversion(CHANNEL), (c.zero_offset_lsb, c.sensitivity),
+                          axis_sign=azimuth_run.header["aligned_sign"])
+    assert [r["stop_angle_deg"] for r in rows] == [0.0, 180.0, 0.0, 360.0, 180.0, 0.0]
+    assert max(abs(r["calibrated_error_deg"]) for r in rows) < 1.0
+    # The datasheet conversion reads the angle scaled by S/S_ds plus its zero error integrated
+    # over the time since the first stop. Table III's figures come from the paper's own timing
+    # and mount (its signs do not follow its offsets), so the test checks our figures against
+    # that prediction and their size against the paper's: tens to hundreds of degrees off.
+    offset_lsb, sensitivity = TABLE_II[test - 1]
+    ds_offset_lsb, ds_sensitivity = datasheet_conversion(CHANNEL)
+    g_rate_dps = truth.gyro_g_sensitivity_dps_per_g[2] @ np.array([0.0, 0.0, 1.0])
+    drift_dps = (offset_lsb + sensitivity * g_rate_dps - ds_offset_lsb) / ds_sensitivity
+    ends_s = [s.t_s[-1] for s in azimuth_run.steps]
+    for row, end_s in zip(rows, ends_s):
+        predicted = (row["stop_angle_deg"] * sensitivity / ds_sensitivity
+                     + drift_dps * (end_s - ends_s[0]))
+        assert row["datasheet_deg"] == pytest.approx(predicted, abs=1.0)
+    errors = [abs(rows[i]["datasheet_error_deg"]) for i in (1, 3, 5)]
+    paper = [abs(a - stop) for a, stop in zip(TABLE_III_DATASHEET_DEG[test - 1], (180, 360, 0))]
+    if test == 1:  # offset within 1 lsb, sensitivity half: about half the angle, little drift
+        assert errors[0] > 80 and errors[1] > 170 and errors[2] < 10 and paper[2] < 10
+    else:
+        assert min(errors) > 20 and min(paper) > 20
