@@ -42,28 +42,39 @@ class StepStats:
     saturated: bool
 
 
+def _median(values: np.ndarray) -> float:
+    """np.median without its generality: called twice per step and channel, it is most of
+    the engine's time budget (50 ms for a 51-step, 13-channel run)."""
+    n = values.size
+    half = n // 2
+    part = np.partition(values, [half - 1, half] if n % 2 == 0 else [half])
+    return float((part[half - 1] + part[half]) / 2 if n % 2 == 0 else part[half])
+
+
 def glitch_mask(codes: np.ndarray) -> np.ndarray:
     """True for samples further than GLITCH_MADS robust sigmas from the step median."""
     codes = np.asarray(codes, dtype=np.float64)
     if codes.size == 0:
         return np.zeros(0, dtype=bool)
-    median = np.median(codes)
-    scale = max(1.4826 * np.median(np.abs(codes - median)), MIN_SCALE_LSB)
-    return np.abs(codes - median) > GLITCH_MADS * scale
+    distance = np.abs(codes - _median(codes))
+    scale = max(1.4826 * _median(distance), MIN_SCALE_LSB)
+    return distance > GLITCH_MADS * scale
 
 
-def rounding_error_lsb(std_lsb: float) -> float:
+def rounding_error_lsb(std_lsb) -> np.ndarray:
     """RMS error that rounding to integer codes leaves in a step mean, however many samples.
 
     Noise of sigma before the ADC dithers the rounding: the mean's bias is a periodic function
     of the true mean whose k-th harmonic has amplitude exp(-2 pi^2 k^2 sigma^2) / (pi k). Over
     an unknown position within the code, its mean square is sum exp(-4 pi^2 k^2 sigma^2) /
     (2 pi^2 k^2): 1/12 for a noiseless output, negligible once sigma > 0.6 lsb. sigma is
-    recovered from the codes' spread by Sheppard's correction (std^2 - 1/12).
+    recovered from the codes' spread by Sheppard's correction (std^2 - 1/12). Vectorised over
+    steps.
     """
-    sigma2 = max(std_lsb ** 2 - 1 / 12, 0.0)
+    sigma2 = np.maximum(np.asarray(std_lsb, dtype=np.float64) ** 2 - 1 / 12, 0.0)[..., None]
     k = np.arange(1, ROUNDING_HARMONICS + 1)
-    return float(np.sqrt(np.sum(np.exp(-4 * np.pi ** 2 * k ** 2 * sigma2) / (2 * np.pi ** 2 * k ** 2))))
+    terms = np.exp(-4 * np.pi ** 2 * k ** 2 * sigma2) / (2 * np.pi ** 2 * k ** 2)
+    return np.sqrt(terms.sum(axis=-1))
 
 
 def pinned_steps(clean: list[np.ndarray]) -> list[bool]:
@@ -91,18 +102,20 @@ def step_statistics(codes_per_step: list[np.ndarray]) -> list[StepStats]:
     """
     masks = [glitch_mask(c) for c in codes_per_step]
     clean = [np.asarray(c, dtype=np.float64)[~m] for c, m in zip(codes_per_step, masks)]
+    n = np.array([c.size for c in clean])
+    std = np.array([c.std(ddof=1) if c.size > 1 else np.nan for c in clean])
     pinned = pinned_steps(clean)
-    free_stds = [c.std(ddof=1) for c, p in zip(clean, pinned) if c.size > 1 and not p]
-    typical_std_lsb = float(np.median(free_stds)) if free_stds else 0.0
+    free = (n > 1) & ~np.array(pinned, dtype=bool)
+    typical_std_lsb = float(np.median(std[free])) if free.any() else 0.0
     judge_collapse = typical_std_lsb > 2 * ROUNDING_STD_LSB
+    stderr = np.hypot(std / np.sqrt(np.maximum(n, 1)), rounding_error_lsb(np.nan_to_num(std)))
     stats = []
-    for c, m, p in zip(clean, masks, pinned):
-        n = c.size
-        std = float(c.std(ddof=1)) if n > 1 else float("nan")
-        collapsed = judge_collapse and n > 1 and std < COLLAPSED_SPREAD * typical_std_lsb
-        stderr = (float(np.hypot(std / np.sqrt(n), rounding_error_lsb(std))) if n > 1
-                  else float("nan"))
-        stats.append(StepStats(mean_lsb=float(c.mean()) if n else float("nan"), std_lsb=std,
-                               stderr_lsb=stderr, n=n, glitches=int(m.sum()),
-                               saturated=bool(p or collapsed)))
+    for i, c in enumerate(clean):
+        usable = n[i] > 1
+        collapsed = judge_collapse and usable and std[i] < COLLAPSED_SPREAD * typical_std_lsb
+        stats.append(StepStats(mean_lsb=float(c.mean()) if n[i] else float("nan"),
+                               std_lsb=float(std[i]),
+                               stderr_lsb=float(stderr[i]) if usable else float("nan"),
+                               n=int(n[i]), glitches=int(masks[i].sum()),
+                               saturated=bool(pinned[i] or collapsed)))
     return stats
