@@ -15,6 +15,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("agent.sim.cli", "run the simulated turntable and WIMU base station on ptys"),
     "capture": ("agent.capture_cli", "run one stepped test and write a run directory"),
     "analyze": ("app.analyze", "compute calibrations from a run directory"),
+    "import": ("app.import_cli", "upload a run directory (older captures, other tools) to the "
+               "server"),
     "agent": ("agent.station_cli", "connect a station to the server and run what it asks"),
     "serve": ("app.serve_cli", "run the web server"),
     "demo": ("app.demo_cli", "server on embedded SQLite plus a simulated station"),

@@ -4,7 +4,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from app.routes import (admin, api_calibrations, api_catalog, api_devices, api_export,
-                        api_runs, auth)
+                        api_imports, api_runs, auth)
 from app.schemas import Message
 
 # Every route needs a login or a token (app/deps.py); say so once for all of them.
@@ -15,6 +15,7 @@ AUTH_RESPONSES = {
           "the CSRF token is wrong; the message says which."}}
 
 api_router = APIRouter(prefix="/api/v1")
-for module in (api_devices, api_runs, api_calibrations, api_export, api_catalog, admin):
+for module in (api_devices, api_runs, api_calibrations, api_export, api_catalog, api_imports,
+               admin):
     api_router.include_router(module.router, responses=AUTH_RESPONSES)
 api_router.include_router(auth.me_router, responses=AUTH_RESPONSES)
