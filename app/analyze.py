@@ -169,9 +169,9 @@ def response_html(document: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    header_path = args.run_dir / "run.json"
     try:
         data = read_run_dir(args.run_dir)
-        header_path = args.run_dir / "run.json"
         stimulus = data.header["stimulus"]
         if stimulus not in STIMULUS_KIND:
             raise CalibrationError(f"{json_line(header_path, 'stimulus')}: stimulus {stimulus!r} "

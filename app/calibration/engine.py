@@ -253,10 +253,17 @@ def compare_channels(run: RunData, calibrations: list[ChannelCalibration]) -> No
                 continue
             if c_axis == axis:
                 c.role = "aligned"
-            elif reference is not None:
-                share = ratio(c.sensitivity_estimate, reference.sensitivity_estimate)
-                c.cross_axis_pct = {"value": 100 * share.value, "stderr": 100 * share.stderr,
-                                    "reference_channel": reference.channel}
+            else:
+                # Its sensitivity here is the coupling from the aligned axis, not its own
+                # scale: figures in its own input units or of its own span would be nonsense.
+                c.bias = c.noise = None
+                c.nonlinearity_pct_fs = c.nonlinearity_rms_pct_fs = None
+                c.asymmetry_pct = c.asymmetry_stderr = None
+                if reference is not None:
+                    share = ratio(c.sensitivity_estimate, reference.sensitivity_estimate)
+                    c.cross_axis_pct = {"value": 100 * share.value,
+                                        "stderr": 100 * share.stderr,
+                                        "reference_channel": reference.channel}
     for axis in ("x", "y", "z"):
         fine = by_name.get(f"gyro_{axis}_440")
         coarse = by_name.get(f"gyro_{axis}_2000")
