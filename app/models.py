@@ -1,5 +1,5 @@
 """SQLAlchemy 2 models: stations, devices, profiles, runs, steps, calibrations, audit events,
-users with their browser sessions, and read-only API tokens.
+users with their browser sessions, read-only API tokens, and acceptance limits.
 
 The schema itself is created only by the Alembic migrations in migrations/. Raw samples live in
 `step_samples`, apart from the per-step summary people query ("raw data are attachments, not
@@ -21,6 +21,8 @@ RUN_FINISHED = ("completed", "aborted", "error")
 QA_STATES = ("pending", "approved", "rejected")
 ROLES = ("operator", "qa", "admin")
 TOKEN_SCOPES = ("export",)
+# An acceptance limit's channels: only the one on the stimulus axis, or any (also cross-axis).
+LIMIT_ROLES = ("aligned", "any")
 
 
 def utcnow() -> datetime:
@@ -222,3 +224,22 @@ class ApiToken(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     created_by: Mapped[str] = mapped_column(String(128))
     revoked_at: Mapped[datetime | None]
+
+
+class AcceptanceLimit(Base):
+    """One acceptance limit, as data (app/services/limits.py judges values against it);
+    the table and its seed rows come from migration 0002."""
+
+    __tablename__ = "acceptance_limits"
+    __table_args__ = (UniqueConstraint("sensor_kind", "channel_glob", "quantity", "role",
+                                       name="uq_acceptance_limits_kind_glob_quantity_role"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    sensor_kind: Mapped[str] = mapped_column(String(32))  # agent.devices.interfaces kinds
+    channel_glob: Mapped[str] = mapped_column(String(32), default="*")
+    role: Mapped[str] = mapped_column(String(16), default=LIMIT_ROLES[0])  # one of LIMIT_ROLES
+    quantity: Mapped[str] = mapped_column(String(32))
+    low: Mapped[float | None] = mapped_column(Float)
+    high: Mapped[float | None] = mapped_column(Float)
+    units: Mapped[str] = mapped_column(String(24))
+    marginal_band: Mapped[float] = mapped_column(Float, default=0.0)  # same units as low/high
+    source: Mapped[str | None] = mapped_column(Text)  # where the figures come from

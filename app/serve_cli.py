@@ -11,6 +11,9 @@ from app.db import DatabaseNotReady
 from app.main import create_app
 from app.settings import Settings
 
+# On SIGTERM, how long open connections may finish before they are closed: live pages hold
+# SSE streams for up to a minute (app/routes/live.py), and EventSource reconnects by itself.
+GRACEFUL_SHUTDOWN_S = 5.0
 # flag -> Settings field; a flag given on the command line overrides the environment.
 OVERRIDES = {"host": "host", "port": "port", "database_url": "database_url",
              "data_dir": "data_dir"}
@@ -39,5 +42,6 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print(f"wimucal serving on http://{settings.host}:{settings.port} "
           f"(API docs at /docs)", flush=True)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="info",
+                timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
     return 0

@@ -33,11 +33,14 @@ from sqlalchemy import update  # noqa: E402
 from agent.profiles import PROFILES  # noqa: E402
 from app.main import create_app  # noqa: E402
 from app.models import Calibration, Run  # noqa: E402
+from app.services import users  # noqa: E402
 from app.settings import Settings  # noqa: E402
 
 REQUESTS_PER_PAGE = 60
 RUNNING_RUNS = 4
 BUDGET_MS = 200.0
+# Pages need a login: the bench reads them as a QA user, whose pages show the review forms.
+READER, READER_PASSWORD = "bench-qa", "bench reads every page"
 
 
 def engine_result(channel: str, offset_lsb: float, sensitivity: float) -> dict:
@@ -107,7 +110,13 @@ def bench(db: str, units: int, runs_per_unit: int, work_dir: Path) -> dict:
                          for _ in range(REQUESTS_PER_PAGE)],
     }
     results = {}
+    with app.state.session_factory() as session:
+        users.create_user(session, READER, "qa", READER_PASSWORD)
+        session.commit()
     with TestClient(app) as client:
+        client.post("/login", data={"username": READER, "password": READER_PASSWORD},
+                    headers={"Accept": "application/json"}).raise_for_status()
+        client.follow_redirects = False  # a page answered by the login form must fail
         for urls in pages.values():
             client.get(urls[0])  # warm templates, the pool and the caches
         for name, urls in pages.items():

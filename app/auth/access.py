@@ -74,9 +74,14 @@ async def session_user(request: Request, db: Session, settings: Settings,
     return user
 
 
+def holds_role(user: User | None, role: str) -> bool:
+    """Whether `user` may act as `role`: they hold it, or are admin (pages hide the rest)."""
+    return user is not None and user.role in (role, "admin")
+
+
 def check_role(user: User, role: str) -> User:
     """The user if they hold `role` or admin; else 403 naming the role."""
-    if user.role in (role, "admin"):
+    if holds_role(user, role):
         return user
     raise forbidden(f"this needs the {role} role (or admin); {user.username!r} is {user.role}")
 

@@ -6,11 +6,11 @@ from dataclasses import dataclass
 from markupsafe import Markup
 from sqlalchemy.orm import Session
 
-from app.models import Profile
+from app.models import AcceptanceLimit, Profile
 from app.pages import charts
 from app.pages.progress import nominal_duration_s
 from app.services import profiles
-from app.services.limits import AcceptanceLimit, load_limits
+from app.services.limits import load_limits
 
 
 @dataclass(frozen=True)

@@ -100,13 +100,12 @@ def trend(points: list[dict], y_title: str, limit) -> go.Figure:
 
 
 
-def live_rate() -> go.Figure:
-    """The table rate the controller reports against run time: the staircase as it is run.
-
-    The live stream extends it from each status; a page opened mid-run starts from then.
-    """
-    figure = go.Figure(layout=_layout("run time (s)", "table rate (deg/s)", showlegend=False))
-    figure.add_scatter(x=[], y=[], mode="lines", name="reported by the controller",
+def live_rate(t_s: list[float], rate_dps: list[float]) -> go.Figure:
+    """The table rate the controller reported with each stored sample, against sample time:
+    the staircase as it was run, on the sensor chart's time axis. The live stream extends it
+    with each step; a page opened late draws the steps stored before it."""
+    figure = go.Figure(layout=_layout("sample time (s)", "table rate (deg/s)", showlegend=False))
+    figure.add_scatter(x=t_s, y=rate_dps, mode="lines", name="reported by the controller",
                        line=dict(color=ACCENT, width=3))
     return figure
 
@@ -123,13 +122,17 @@ def live_sensor(channels: list[str], t_s: list[float], codes: dict[int, list[int
     return figure
 
 
-def step_means(points: list[tuple[float, float | None, float | None]],
+def step_means(points: list[tuple[int, float, float | None, float | None]],
                channel: str) -> go.Figure:
-    """(commanded rate, mean, std) of each completed step: the response taking shape."""
+    """(step index, commanded rate, mean, std) of each completed step: the response taking
+    shape. Each marker is labelled with its step, so repeated rates (a zero at the start and
+    the end) are told apart."""
     figure = go.Figure(layout=_layout("commanded table rate (deg/s)",
                                       f"{channel} step mean (lsb)", showlegend=False))
-    figure.add_scatter(x=[p[0] for p in points], y=[p[1] for p in points], mode="markers",
-                       error_y=dict(type="data", array=[p[2] or 0 for p in points],
+    figure.add_scatter(x=[p[1] for p in points], y=[p[2] for p in points],
+                       mode="markers+text", text=[str(p[0]) for p in points],
+                       textposition="top right", textfont=dict(size=13, color=SOFT),
+                       error_y=dict(type="data", array=[p[3] or 0 for p in points],
                                     color=SOFT, thickness=2),
                        marker=dict(size=11, color=ACCENT, line=dict(color=INK, width=1)),
                        name="step mean ± std")

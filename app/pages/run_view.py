@@ -10,14 +10,14 @@ from sqlalchemy.orm import Session, selectinload
 
 from agent.orientation import Mount, OrientationError
 from app.calibration.datasheet import datasheet_conversion
-from app.models import RUN_FINISHED, Run, Step
+from app.models import RUN_FINISHED, AcceptanceLimit, Run, Step
 from app.pages import charts
 from app.pages.dashboard import Light, progress_of, status_lights
 from app.pages.outcomes import (JudgedCalibration, display_order, judge_calibration,
                                 latest_versions, role, run_outcome)
 from app.pages.progress import Progress
 from app.services import runs
-from app.services.limits import AcceptanceLimit, LimitSet, load_limits
+from app.services.limits import LimitSet, load_limits
 
 # The channels a live page watches, by stimulus: the outputs on the stimulated axis.
 WATCHED_CHANNELS = {"rate": ("gyro_{axis}_440", "gyro_{axis}_2000"),
@@ -60,7 +60,7 @@ class LiveState:
 def live_state(run: Run, online: bool, status: dict[str, Any] | None,
                steps_stored: int) -> LiveState:
     finished = run.status in RUN_FINISHED
-    if status:
+    if status and not finished:  # a finished run's own counts are final, and survive restarts
         accepted, rejected = status.get("packets_accepted"), status.get("packets_rejected") or {}
     else:
         accepted = run.packets_accepted
@@ -88,19 +88,30 @@ def stored_steps(session: Session, run_id: int) -> list[Step]:
 
 
 def response_so_far(rows: list[StepRow], channel: str | None) -> Markup:
-    points = [(r.step.commanded_rate_dps, r.channels[channel].get("mean_lsb"),
+    points = [(r.step.index, r.step.commanded_rate_dps, r.channels[channel].get("mean_lsb"),
                r.channels[channel].get("std_lsb")) for r in rows] if channel else []
     return charts.figure_json(charts.step_means(points, channel or ""))
 
 
-def sensor_trace_points(session: Session, run_id: int, index: int,
-                        channels: list[str]) -> tuple[list[float], dict[int, list[int]]]:
-    """One stored step's samples of the watched channels, thinned for the live chart."""
+@dataclass
+class TracePoints:
+    """One stored step's samples, thinned for the live charts: sample time, the table rate
+    the controller reported, and the watched channels' codes (by trace index)."""
+
+    t_s: list[float]
+    rate_dps: list[float]
+    codes: dict[int, list[int]]
+
+
+def trace_points(session: Session, run_id: int, index: int,
+                 channels: list[str]) -> TracePoints:
     _step, data, names = runs.step_samples(session, run_id, index)
     stride = max(1, len(data.t_s) // SENSOR_TRACE_POINTS_PER_STEP)
     columns = {i: names.index(name) for i, name in enumerate(channels) if name in names}
-    return ([float(t) for t in data.t_s[::stride]],
-            {i: [int(c) for c in data.codes[::stride, col]] for i, col in columns.items()})
+    return TracePoints([float(t) for t in data.t_s[::stride]],
+                       [float(r) for r in data.table_rate_dps[::stride]],
+                       {i: [int(c) for c in data.codes[::stride, col]]
+                        for i, col in columns.items()})
 
 
 @dataclass
@@ -127,17 +138,17 @@ def live_page(session: Session, hub, run_id: int) -> LivePage:
     rows = step_rows(steps, channels)
     online = run.station.name in (hub.online_stations() if hub is not None else {})
     state = live_state(run, online, live_status(hub, run), len(steps))
-    trace_t: list[float] = []
-    trace_y: dict[int, list[int]] = {i: [] for i in range(len(channels))}
+    drawn = TracePoints([], [], {i: [] for i in range(len(channels))})
     for step in steps:
-        t_s, ys = sensor_trace_points(session, run_id, step.index, channels)
-        trace_t += t_s
-        for i, values in ys.items():
-            trace_y[i] += values
+        points = trace_points(session, run_id, step.index, channels)
+        drawn.t_s += points.t_s
+        drawn.rate_dps += points.rate_dps
+        for i, values in points.codes.items():
+            drawn.codes[i] += values
     return LivePage(
         run, channels, state, rows,
-        rate_figure=charts.figure_json(charts.live_rate()),
-        sensor_figure=charts.figure_json(charts.live_sensor(channels, trace_t, trace_y)),
+        rate_figure=charts.figure_json(charts.live_rate(drawn.t_s, drawn.rate_dps)),
+        sensor_figure=charts.figure_json(charts.live_sensor(channels, drawn.t_s, drawn.codes)),
         response_figure=response_so_far(rows, channels[0] if channels else None))
 
 

@@ -21,7 +21,8 @@ DEFAULT_PROFILE = "gyrtst2p"  # the paper's Gyro Test 2P
 DEFAULT_ORIENTATION = "+z"
 # The mountings people use most; any "<up>[,<inward>]" is accepted.
 COMMON_ORIENTATIONS = ("+z", "-z", "+x", "-x", "+y", "-y", "+z,+x", "+z,+y", "+x,+y", "+y,+x")
-FIELDS = ("station", "device_serial", "profile", "orientation", "radius_m", "operator", "kind")
+# No operator field: the run records the logged-in user who starts it (traceability).
+FIELDS = ("station", "device_serial", "profile", "orientation", "radius_m", "kind")
 
 
 @dataclass
@@ -35,11 +36,10 @@ class StartForm:
         return not self.errors
 
 
-def blank_form(query: dict[str, str], operator: str) -> StartForm:
+def blank_form(query: dict[str, str]) -> StartForm:
     values = {name: (query.get(name) or "").strip() for name in FIELDS}
     values["profile"] = values["profile"] or DEFAULT_PROFILE
     values["orientation"] = values["orientation"] or DEFAULT_ORIENTATION
-    values["operator"] = values["operator"] or operator
     values["kind"] = values["kind"] or "calibration"
     return StartForm(values)
 
@@ -95,10 +95,6 @@ def validate(session: Session, hub, form: StartForm) -> StartForm:
     cleaned["radius_m"], radius_error = _parse_radius(v["radius_m"], needs_radius)
     if radius_error:
         errors["radius_m"] = radius_error
-    if not v["operator"]:
-        errors["operator"] = "Enter your name: every run records who started it."
-    elif len(v["operator"]) > 128:
-        errors["operator"] = "At most 128 characters."
     if v["kind"] not in RUN_KINDS:
         errors["kind"] = f"Expected one of {', '.join(RUN_KINDS)}."
     return form

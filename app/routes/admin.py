@@ -13,7 +13,7 @@ from app.deps import AdminUser, SessionDep
 from app.schemas import Message, StationPublic
 from app.schemas_auth import (AuditEventPublic, StationCreate, StationCreated, TokenCreate,
                               TokenCreated, TokenPublic, UserCreate, UserPublic, UserUpdate)
-from app.services import audit, stations, tokens, users
+from app.services import audit, revocations, stations, tokens, users
 
 router = APIRouter(tags=["admin"])
 NOT_FOUND = {404: {"model": Message}}
@@ -65,8 +65,7 @@ def create_token(session: SessionDep, admin: AdminUser, body: TokenCreate) -> To
 
 @router.post("/tokens/{name}/revoke", response_model=TokenPublic, responses=NOT_FOUND)
 def revoke_token(session: SessionDep, admin: AdminUser, name: str):
-    token = tokens.revoke_token(session, name)
-    audit.record(session, admin.username, "token-revoke", f"token:{token.name}")
+    token = revocations.revoke_token(session, admin.username, name)
     session.commit()
     return token
 
@@ -83,8 +82,7 @@ def create_station(session: SessionDep, admin: AdminUser, body: StationCreate):
 @router.post("/stations/{name}/revoke", response_model=StationPublic, tags=["stations"],
              responses=NOT_FOUND)
 def revoke_station(session: SessionDep, admin: AdminUser, name: str):
-    station = stations.revoke_station(session, name)
-    audit.record(session, admin.username, "station-revoke", f"station:{station.name}")
+    station = revocations.revoke_station(session, admin.username, name)
     session.commit()
     return station
 

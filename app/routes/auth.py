@@ -5,28 +5,18 @@ gets the cookie and a JSON `Me` carrying the CSRF token it must send on writes.
 """
 from __future__ import annotations
 
-from urllib.parse import urlsplit
-
 from fastapi import APIRouter, Form, Request
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 
 from app.auth import access, csrf, sessions
 from app.auth.login_redirect import wants_page
 from app.deps import CurrentUser, SessionDep, SettingsDep
-from app.pages.templating import render
+from app.pages.templating import local_path, render
 from app.schemas_auth import Me
 from app.services import audit, users
 
 router = APIRouter(include_in_schema=False)
 me_router = APIRouter(tags=["auth"])
-
-
-def _local_path(url: str) -> str:
-    """Only a path on this site may be the target after login (no open redirect)."""
-    parts = urlsplit(url)
-    safe = not parts.scheme and not parts.netloc and url.startswith("/") and \
-        not url.startswith("//")
-    return url if safe else "/"
 
 
 def _me(user, settings, cookie: str) -> Me:
@@ -36,7 +26,7 @@ def _me(user, settings, cookie: str) -> Me:
 
 @router.get("/login")
 def view_login(request: Request, next: str = "/"):
-    return render(request, "login.html", {"next": _local_path(next), "username": "",
+    return render(request, "login.html", {"next": local_path(next), "username": "",
                                           "error": None})
 
 
@@ -52,14 +42,14 @@ def login(request: Request, session: SessionDep, settings: SettingsDep,
         session.commit()  # the failure count and the lockout
         challenge = {"WWW-Authenticate": access.COOKIE_CHALLENGE}
         if wants_page(request):
-            return render(request, "login.html", {"next": _local_path(next), "error": exc.message,
+            return render(request, "login.html", {"next": local_path(next), "error": exc.message,
                                                   "username": username}, status_code=401,
                           headers=challenge)
         return JSONResponse({"detail": exc.message}, status_code=401, headers=challenge)
     cookie = sessions.start_session(session, user, settings)
     audit.record(session, user.username, "login", "session")
     session.commit()
-    response: Response = (RedirectResponse(_local_path(next), status_code=303)
+    response: Response = (RedirectResponse(local_path(next), status_code=303)
                           if wants_page(request) else
                           JSONResponse(_me(user, settings, cookie).model_dump()))
     sessions.set_cookie(response, cookie, settings)

@@ -2,12 +2,15 @@
 
 The server pushes HTML fragments (named SSE events swapped by htmx's SSE extension) and, for
 the live charts, small JSON "trace" events that static/js/wimucal.js appends to plotly traces:
-- /live/runs/{id}: `status` (lights, progress, packet counts), `steps` (per-step mean ± std and
-  the response so far), `trace`, and a distinct `final`, after which the stream ends.
+- /live/runs/{id}: `status` (lights, table rate, progress, packet counts), `steps` (per-step
+  mean ± std and the response so far), `trace` (one per stored step: its thinned samples for
+  the table-rate and sensor charts, with the step index as event id), and a distinct `final`,
+  after which the stream ends.
 - /live/dashboard and /live/stations: the dashboard's live part or the station cards,
   re-rendered on any station event, at most every DASHBOARD_MIN_INTERVAL_S.
 
-Every stream ends after STREAM_MAX_S; EventSource then reconnects (after `retry`) and is sent
+Every stream needs a login (without one it is a 401: EventSource then stops, where a redirect
+would make it retry against the login page). Every stream ends after STREAM_MAX_S; EventSource then reconnects (after `retry`) and is sent
 the state afresh. That also picks up stations registered since, and keeps a server that is
 shutting down from waiting on an open page. A page reloaded, or reconnecting after a server
 restart, is therefore brought up to date from the database and the hub's latest snapshot.
@@ -24,6 +27,7 @@ import anyio.to_thread
 from fastapi import APIRouter, Request
 from fastapi.responses import StreamingResponse
 
+from app.deps import CurrentUser, SessionDep
 from app.models import RUN_FINISHED, Run
 from app.pages import dashboard, run_view
 from app.pages.templating import render_fragment
@@ -82,7 +86,7 @@ class _RunStream:
 
     def __init__(self, request: Request, run_id: int, next_trace_step: int) -> None:
         self.request, self.run_id = request, run_id
-        # The first step whose samples the browser's sensor chart lacks: steps before it
+        # The first step whose samples the browser's charts lack: steps before it
         # were drawn by the page, or sent on this stream or an earlier one (Last-Event-ID).
         self.next_trace_step = next_trace_step
         self.hub = request.app.state.hub
@@ -112,12 +116,13 @@ class _RunStream:
         events = []
         for index in sorted(i for i in indices if i >= self.next_trace_step):
             try:
-                t_s, ys = run_view.sensor_trace_points(session, self.run_id, index,
-                                                       self.channels)
+                points = run_view.trace_points(session, self.run_id, index, self.channels)
             except NotFound:  # published before this worker's view of the database
                 continue
-            events.append(sse("trace", json.dumps(
-                {"live-sensor": {"x": t_s, "y": {str(i): v for i, v in ys.items()}}}),
+            events.append(sse("trace", json.dumps({
+                "live-rate": {"x": points.t_s, "y": {"0": points.rate_dps}},
+                "live-sensor": {"x": points.t_s,
+                                "y": {str(i): v for i, v in points.codes.items()}}}),
                 event_id=str(index)))
             self.next_trace_step = index + 1
         return events
@@ -133,12 +138,6 @@ class _RunStream:
                                             rows=rows, channels=self.channels,
                                             response_figure=figure))
 
-    def rate_trace(self, status: dict) -> str | None:
-        elapsed_s, rate_dps = status.get("elapsed_s"), status.get("table_rate_dps")
-        if elapsed_s is None or rate_dps is None:
-            return None
-        return sse("trace", json.dumps({"live-rate": {"x": [elapsed_s], "y": {"0": [rate_dps]}}}))
-
     def step_events(self) -> list[str]:
         with self.session_factory() as session:
             rows = run_view.step_rows(run_view.stored_steps(session, self.run_id), self.channels)
@@ -149,7 +148,8 @@ class _RunStream:
     def final_events(self) -> list[str]:
         events = self.load()
         return events + [sse("final", render_fragment("_partials/run_final.html",
-                                                      request=self.request, run=self.run))]
+                                                      request=self.request, run=self.run,
+                                                      oob=True))]
 
 
 async def _run_events(request: Request, run_id: int,
@@ -183,8 +183,6 @@ async def _run_events(request: Request, run_id: int,
                 status = event.get("status") if kind == "snapshot" else event
                 if status:
                     yield stream.status_event(status)
-                    if trace := stream.rate_trace(status):
-                        yield trace
             elif kind == "run_started":
                 for piece in await anyio.to_thread.run_sync(stream.load):
                     yield piece
@@ -199,13 +197,20 @@ async def _run_events(request: Request, run_id: int,
                 return
 
 
+def _event_stream(session, events: AsyncIterator[str]) -> StreamingResponse:
+    # The login check's database session would otherwise stay open (holding a pooled
+    # connection) for the whole stream; the stream opens its own sessions as it needs them.
+    session.close()
+    return StreamingResponse(events, media_type="text/event-stream", headers=SSE_HEADERS)
+
+
 @router.get("/runs/{run_id}")
-async def stream_run(request: Request, run_id: int, drawn_steps: int = 0):
+async def stream_run(request: Request, session: SessionDep, _user: CurrentUser, run_id: int,
+                     drawn_steps: int = 0):
     """`drawn_steps`: how many steps' samples the page drew when it was rendered."""
     last_event_id = request.headers.get("Last-Event-ID", "")
     next_trace_step = max(drawn_steps, int(last_event_id) + 1 if last_event_id.isdigit() else 0)
-    return StreamingResponse(_run_events(request, run_id, next_trace_step),
-                             media_type="text/event-stream", headers=SSE_HEADERS)
+    return _event_stream(session, _run_events(request, run_id, next_trace_step))
 
 
 # ---- dashboard and stations ----------------------------------------------------------------
@@ -252,15 +257,13 @@ def _renderer(request: Request, template: str, build):
 
 
 @router.get("/dashboard")
-async def stream_dashboard(request: Request):
+async def stream_dashboard(request: Request, session: SessionDep, _user: CurrentUser):
     render = _renderer(request, "_partials/dashboard_live.html", dashboard.dashboard)
-    return StreamingResponse(_station_events(request, "dashboard", render),
-                             media_type="text/event-stream", headers=SSE_HEADERS)
+    return _event_stream(session, _station_events(request, "dashboard", render))
 
 
 @router.get("/stations")
-async def stream_stations(request: Request):
+async def stream_stations(request: Request, session: SessionDep, _user: CurrentUser):
     render = _renderer(request, "_partials/station_cards.html",
                        lambda s, h: {"stations": dashboard.station_cards(s, h)})
-    return StreamingResponse(_station_events(request, "stations", render),
-                             media_type="text/event-stream", headers=SSE_HEADERS)
+    return _event_stream(session, _station_events(request, "stations", render))

@@ -2,28 +2,29 @@
 router`). It serves /static (vendored htmx, plotly.js, CSS), every page and the live stream.
 
 Pages are outside /api/v1 and outside the OpenAPI schema: the API is the scripts' contract,
-the pages are for people.
+the pages are for people. Every page needs a login (`CurrentUser`; without one the browser is
+sent to /login), and every form post a role and the session's CSRF token (docs/security.md).
 """
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
 from fastapi.staticfiles import StaticFiles
 
-from app.deps import HubDep, SessionDep
+from app.deps import CurrentUser, HubDep, SessionDep
 from app.pages import dashboard
 from app.pages.templating import STATIC_DIR, render
-from app.routes import live, pages_catalogue, pages_devices, pages_runs
+from app.routes import live, pages_admin, pages_catalogue, pages_devices, pages_runs
 
 router = APIRouter(include_in_schema=False)
 router.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 
 
 @router.get("/")
-def view_dashboard(request: Request, session: SessionDep, hub: HubDep):
+def view_dashboard(request: Request, session: SessionDep, hub: HubDep, _user: CurrentUser):
     return render(request, "dashboard.html", {
         "section": "dashboard", **dashboard.dashboard(session, hub)},
         fragment="_partials/dashboard_live.html")
 
 
-for module in (pages_runs, pages_devices, pages_catalogue, live):
+for module in (pages_runs, pages_devices, pages_catalogue, pages_admin, live):
     router.include_router(module.router)

@@ -1,23 +1,19 @@
-"""Run pages: the start form, the live page (abort), the run detail (re-analysis, downloads)."""
+"""Run pages: the start form, the live page (abort), the run detail (re-analysis, downloads).
+
+Whoever is logged in is who acts: the operator of a started run, the actor of an abort, the
+user of a re-analysis (operators start and abort, QA re-analyses; admins may do both).
+"""
 from __future__ import annotations
 
 from fastapi import APIRouter, Form, Request
-from fastapi.responses import RedirectResponse, Response
+from fastapi.responses import Response
 
-from app.deps import HubDep, SessionDep
+from app.deps import CurrentUser, HubDep, OperatorUser, QaUser, SessionDep
 from app.pages import downloads, run_view, start_form
-from app.pages.templating import is_htmx, render
+from app.pages.templating import render, see_other
 from app.services import Conflict, Invalid, NotFound, ServiceError, calibrations, run_control, runs
 
 router = APIRouter()
-OPERATOR_COOKIE = "wimucal_operator"  # until login lands: remembers who works at this screen
-
-
-def _redirect(request: Request, url: str) -> Response:
-    """303 for a plain form post; HX-Redirect so htmx loads the whole new page."""
-    if is_htmx(request):
-        return Response(status_code=200, headers={"HX-Redirect": url})
-    return RedirectResponse(url, 303)
 
 
 def _form_page(request: Request, session, hub, form: start_form.StartForm, status_code=200):
@@ -28,22 +24,23 @@ def _form_page(request: Request, session, hub, form: start_form.StartForm, statu
 
 
 @router.get("/runs/new")
-def view_start_form(request: Request, session: SessionDep, hub: HubDep):
-    form = start_form.blank_form(dict(request.query_params),
-                                 request.cookies.get(OPERATOR_COOKIE, ""))
+def view_start_form(request: Request, session: SessionDep, hub: HubDep, _user: CurrentUser):
+    form = start_form.blank_form(dict(request.query_params))
     return _form_page(request, session, hub, form)
 
 
 @router.get("/runs/new/serial")
-def check_serial(request: Request, session: SessionDep, device_serial: str = ""):
+def check_serial(request: Request, session: SessionDep, _user: CurrentUser,
+                 device_serial: str = ""):
     return render(request, "_partials/serial_feedback.html",
                   {"feedback": start_form.serial_feedback(session, device_serial)})
 
 
 @router.post("/runs/new")
-async def start_run_from_form(request: Request, session: SessionDep, hub: HubDep):
+async def start_run_from_form(request: Request, session: SessionDep, hub: HubDep,
+                              user: OperatorUser):
     submitted = await request.form()
-    form = start_form.blank_form({k: str(submitted.get(k, "")) for k in start_form.FIELDS}, "")
+    form = start_form.blank_form({k: str(submitted.get(k, "")) for k in start_form.FIELDS})
     start_form.validate(session, hub, form)
     if form.valid:
         try:
@@ -51,7 +48,7 @@ async def start_run_from_form(request: Request, session: SessionDep, hub: HubDep
                 session, station_name=form.values["station"],
                 device_serial=form.cleaned["device_serial"], profile_name=form.values["profile"],
                 orientation=form.cleaned["orientation"], radius_m=form.cleaned["radius_m"],
-                operator=form.values["operator"], kind=form.values["kind"])
+                operator=user.username, kind=form.values["kind"], actor=user.username)
             session.commit()
             await run_control.start_on_station(session, hub, run)
         except Conflict as exc:  # the station went busy or offline since the check
@@ -61,14 +58,12 @@ async def start_run_from_form(request: Request, session: SessionDep, hub: HubDep
     if not form.valid:
         session.rollback()
         return _form_page(request, session, hub, form, status_code=422)
-    response = _redirect(request, str(request.url_for("view_live_run", run_id=run.id).path))
-    response.set_cookie(OPERATOR_COOKIE, form.values["operator"], max_age=30 * 24 * 3600,
-                        samesite="lax")
-    return response
+    return see_other(request, str(request.url_for("view_live_run", run_id=run.id).path))
 
 
 @router.get("/runs/{run_id}/live")
-def view_live_run(request: Request, session: SessionDep, hub: HubDep, run_id: int):
+def view_live_run(request: Request, session: SessionDep, hub: HubDep, _user: CurrentUser,
+                  run_id: int):
     try:
         view = run_view.live_page(session, hub, run_id)
     except NotFound as exc:
@@ -77,11 +72,12 @@ def view_live_run(request: Request, session: SessionDep, hub: HubDep, run_id: in
 
 
 @router.post("/runs/{run_id}/abort")
-async def abort_run_from_page(request: Request, session: SessionDep, hub: HubDep, run_id: int,
+async def abort_run_from_page(request: Request, session: SessionDep, hub: HubDep,
+                              user: OperatorUser, run_id: int,
                               reason: str = Form("aborted by the operator from the live page")):
     try:
         await run_control.abort(session, hub, run_id, reason.strip() or "aborted",
-                                actor=request.cookies.get(OPERATOR_COOKIE) or "operator")
+                                actor=user.username)
     except (Conflict, NotFound) as exc:
         return render(request, "_partials/abort_result.html", {"message": exc.message},
                       status_code=exc.status)
@@ -90,22 +86,22 @@ async def abort_run_from_page(request: Request, session: SessionDep, hub: HubDep
 
 
 @router.get("/runs/{run_id}")
-def view_run(request: Request, session: SessionDep, run_id: int, calibration: int | None = None):
+def view_run(request: Request, session: SessionDep, _user: CurrentUser, run_id: int,
+             calibration: int | None = None):
     try:
         view = run_view.detail_page(session, run_id, calibration)
     except NotFound as exc:
         return render(request, "error.html", {"message": exc.message}, status_code=404)
-    return render(request, "run.html", {"section": "dashboard", "view": view,
-                                        "reviewer": request.cookies.get("wimucal_reviewer", "")},
+    return render(request, "run.html", {"section": "dashboard", "view": view},
                   fragment="_partials/run_calibration.html")
 
 
 @router.post("/runs/{run_id}/reanalyse")
-def reanalyse_run(request: Request, session: SessionDep, run_id: int,
-                  method: str = Form(...), threshold: str = Form(""), user: str = Form("")):
+def reanalyse_run(request: Request, session: SessionDep, user: QaUser, run_id: int,
+                  method: str = Form(...), threshold: str = Form("")):
     try:
         value = float(threshold) if threshold.strip() else None
-        stored = calibrations.reanalyse(session, run_id, method, value, user.strip() or "qa")
+        stored = calibrations.reanalyse(session, run_id, method, value, user.username)
     except ValueError:
         return render(request, "error.html", {
             "message": f"Threshold {threshold!r}: expected a positive number or nothing "
@@ -115,12 +111,12 @@ def reanalyse_run(request: Request, session: SessionDep, run_id: int,
     session.commit()
     first = stored[0].id if stored else None
     url = str(request.url_for("view_run", run_id=run_id).path)
-    return _redirect(request, f"{url}?calibration={first}" if first else url)
+    return see_other(request, f"{url}?calibration={first}" if first else url)
 
 
 @router.get("/runs/{run_id}/download/{kind}")
-def download_run_results(request: Request, session: SessionDep, run_id: int, kind: str,
-                         version: int | None = None):
+def download_run_results(request: Request, session: SessionDep, _user: CurrentUser, run_id: int,
+                         kind: str, version: int | None = None):
     try:
         result = downloads.download(session, run_id, kind, version)
     except NotFound as exc:

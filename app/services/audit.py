@@ -9,6 +9,11 @@ from sqlalchemy.orm import Session
 
 from app.models import AuditEvent
 
+# Every action the server records (docs/security.md), for filters that offer a choice.
+ACTIONS = ("start", "abort", "reanalyse", "review", "export", "login", "login-refused",
+           "logout", "user-add", "user-update", "token-create", "token-revoke", "station-add",
+           "station-revoke")
+
 
 def record(session: Session, actor: str, action: str, subject: str,
            detail: dict[str, Any] | None = None) -> AuditEvent:

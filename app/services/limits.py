@@ -19,11 +19,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from fnmatch import fnmatchcase
 
-from sqlalchemy import Float, String, Text, UniqueConstraint, select
-from sqlalchemy.orm import Mapped, Session, mapped_column
+from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from agent.devices.interfaces import CHANNELS
-from app.models import Base
+from app.models import LIMIT_ROLES, AcceptanceLimit
 
 PASS, MARGINAL, FAIL, NO_LIMIT = "pass", "marginal", "fail", "none"
 # Worst first: a calibration's outcome is its worst quantity's.
@@ -31,23 +31,7 @@ OUTCOME_SEVERITY = {FAIL: 3, MARGINAL: 2, PASS: 1, NO_LIMIT: 0}
 # The quantities a limit may name, in the order pages show them.
 QUANTITIES = ("zero_offset_lsb", "sensitivity", "nonlinearity_pct_fs", "asymmetry_pct")
 CHANNEL_KIND = {name: kind for name, kind, _unit in CHANNELS}
-ALIGNED, ANY = "aligned", "any"
-
-
-class AcceptanceLimit(Base):
-    __tablename__ = "acceptance_limits"
-    __table_args__ = (UniqueConstraint("sensor_kind", "channel_glob", "quantity", "role",
-                                       name="uq_acceptance_limits_kind_glob_quantity_role"),)
-    id: Mapped[int] = mapped_column(primary_key=True)
-    sensor_kind: Mapped[str] = mapped_column(String(32))  # agent.devices.interfaces kinds
-    channel_glob: Mapped[str] = mapped_column(String(32), default="*")
-    role: Mapped[str] = mapped_column(String(16), default=ALIGNED)  # ALIGNED | ANY
-    quantity: Mapped[str] = mapped_column(String(32))
-    low: Mapped[float | None] = mapped_column(Float)
-    high: Mapped[float | None] = mapped_column(Float)
-    units: Mapped[str] = mapped_column(String(24))
-    marginal_band: Mapped[float] = mapped_column(Float, default=0.0)  # same units as low/high
-    source: Mapped[str | None] = mapped_column(Text)  # where the figures come from
+ALIGNED, ANY = LIMIT_ROLES
 
 
 def judge(value: float | None, limit: AcceptanceLimit | None) -> str:

@@ -129,7 +129,9 @@ def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps:
 
 
 def _packet_counts(header: dict | None) -> tuple[int | None, int | None]:
-    counts = (header or {}).get("packet_counts") or {}
+    # The capture's final run.json holds {"packets": {"accepted": n, "rejected": {reason: n}}}
+    # (agent/capture.py, written at teardown).
+    counts = (header or {}).get("packets") or {}
     rejected = counts.get("rejected")
     if isinstance(rejected, dict):
         rejected = sum(int(v) for v in rejected.values())

@@ -3,6 +3,8 @@
 // 2. Let a barcode scanner (types the serial, then Enter) move to the next field instead of
 //    submitting a half-filled form.
 // 3. Extend the live charts from the run's server-sent "trace" events.
+// 4. A button with data-toggles="<id>" shows or hides that element (the device page's
+//    review rows), keeping aria-expanded true to what is shown.
 (function () {
   "use strict";
 
@@ -44,7 +46,20 @@
     });
   }
 
+  function toggleTarget(event) {
+    var button = event.target.closest("[data-toggles]");
+    if (!button) { return; }
+    var target = document.getElementById(button.dataset.toggles);
+    target.hidden = !target.hidden;
+    button.setAttribute("aria-expanded", String(!target.hidden));
+    if (!target.hidden) {
+      var first = target.querySelector("textarea, input:not([type=hidden])");
+      if (first) { first.focus(); }
+    }
+  }
+
   document.addEventListener("DOMContentLoaded", function () { drawFigures(document); });
+  document.addEventListener("click", toggleTarget);
   document.addEventListener("htmx:afterSettle", function (event) { drawFigures(event.target); });
   document.addEventListener("keydown", advanceOnEnter);
   document.addEventListener("htmx:sseMessage", function (event) {

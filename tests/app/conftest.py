@@ -157,7 +157,7 @@ def quick_header(serial: str) -> dict:
             "sample_rate_hz": SAMPLE_RATE_HZ, "orientation": "+z", "profile": "quick",
             "software_version": "test-1",
             "channels": [{"name": n, "kind": k, "unit": u} for n, k, u in CHANNELS],
-            "steps": [], "packet_counts": {"accepted": 1200, "rejected": {"crc": 3}}}
+            "steps": [], "packets": {"accepted": 1200, "rejected": {"crc": 3}}}
 
 
 def quick_step(index: int, seed: int = 0) -> dict:

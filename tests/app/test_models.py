@@ -100,7 +100,7 @@ def test_raw_samples_are_a_separate_compressed_attachment(session, completed_run
 def test_finish_completed_stores_version_one_once(session, completed_run):
     run_id = completed_run()
     run = runs.get_run(session, run_id)
-    assert run.status == "completed" and run.packets_rejected == 3
+    assert run.status == "completed" and run.packets_accepted == 1200 and run.packets_rejected == 3
     first = {c.channel: c for c in run.calibrations}
     assert {c.version for c in first.values()} == {1}
     aligned = first["gyro_z_440"]

@@ -29,6 +29,11 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
                  "--disable-component-update", "--disable-sync"]
 STATION = "lab-1"
 ADMIN, ADMIN_PASSWORD = "lab-admin", "correct horse battery staple"
+# Every fixture server has one user per role (created with `wimucal user add`, as a lab would).
+OPERATOR, QA = "ann", "quinn"
+PASSWORDS = {ADMIN: ADMIN_PASSWORD, OPERATOR: "ann's long turntable passphrase",
+             QA: "quinn reviews every calibration"}
+ROLES = {ADMIN: "admin", OPERATOR: "operator", QA: "qa"}
 # The simulator runs this many simulated seconds per wall second, so the quick profile
 # (about 15 s of table time) completes in a few seconds of test time.
 SIM_TIME_SCALE = 4.0
@@ -76,11 +81,12 @@ class Server:
                 "WIMUCAL_DATABASE_URL": self.database_url,
                 "WIMUCAL_STATION_TOKENS": json.dumps({STATION: self.token})}
 
-    def add_admin(self) -> None:
-        subprocess.run([sys.executable, "-m", "app.cli", "user", "add", ADMIN, "--role",
-                        "admin", "--password-stdin"], cwd=PROJECT_ROOT, env=self.env(),
-                       input=ADMIN_PASSWORD + "\n", text=True, check=True,
-                       capture_output=True)
+    def add_users(self) -> None:
+        for username, role in ROLES.items():
+            subprocess.run([sys.executable, "-m", "app.cli", "user", "add", username, "--role",
+                            role, "--password-stdin"], cwd=PROJECT_ROOT, env=self.env(),
+                           input=PASSWORDS[username] + "\n", text=True, check=True,
+                           capture_output=True)
 
     def api(self) -> httpx.Client:
         """A logged-in REST client (session cookie + CSRF header), as a script would use."""
@@ -103,7 +109,7 @@ class Server:
         if self.process.poll() is not None:
             raise AssertionError(f"the server exited: {self.log.read_text()[-3000:]}")
         try:
-            return httpx.get(self.url + "/", timeout=2).status_code == 200
+            return httpx.get(self.url + "/login", timeout=2).status_code == 200
         except httpx.HTTPError:
             return False
 
@@ -146,7 +152,7 @@ def page(browser: Browser) -> Page:
 @pytest.fixture
 def server(tmp_path) -> Server:
     server = Server(tmp_path, f"sqlite:///{tmp_path / 'wimucal.db'}", secrets.token_urlsafe(32))
-    server.add_admin()
+    server.add_users()
     server.start()
     yield server
     server.stop()
@@ -181,3 +187,17 @@ def screenshot(page: Page, name: str) -> Path:
     path = SCREENSHOTS / f"{name}.png"
     page.screenshot(path=str(path), full_page=True)
     return path
+
+
+def log_in(page: Page, server: Server, username: str, next_path: str = "/") -> None:
+    """Through the login form, as a person would; lands on `next_path`."""
+    page.goto(f"{server.url}/login?next={next_path}")
+    page.fill("#username", username)
+    page.fill("#password", PASSWORDS[username])
+    page.get_by_test_id("login").click()
+    page.wait_for_url(f"{server.url}{next_path}")
+
+
+def log_out(page: Page) -> None:
+    page.get_by_test_id("logout").click()
+    page.wait_for_url("**/login")

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from tests.app.conftest import app, client, database_url, settings  # noqa: F401 (fixtures)
+from tests.app.conftest import (app, client_as, database_url, engine,  # noqa: F401 (fixtures)
+                                session_factory, settings)
 
 HTMX = {"HX-Request": "true"}
 
@@ -14,7 +15,8 @@ HTMX = {"HX-Request": "true"}
     ("/runs/new", '<form id="start-form"'),
     ("/stations", "<div class=\"grid\">"),
 ])
-def test_page_or_fragment_by_the_hx_request_header(client, url, fragment_marker):  # noqa: F811
+def test_page_or_fragment_by_the_hx_request_header(client_as, url, fragment_marker):  # noqa: F811
+    client = client_as("operator")
     page = client.get(url)
     fragment = client.get(url, headers=HTMX)
     assert page.status_code == fragment.status_code == 200
@@ -22,13 +24,14 @@ def test_page_or_fragment_by_the_hx_request_header(client, url, fragment_marker)
     assert "<html" not in fragment.text and fragment_marker in fragment.text
 
 
-def test_values_are_escaped(client):  # noqa: F811
-    response = client.get("/runs/new", params={"operator": "<script>alert(1)</script>"})
+def test_values_are_escaped(client_as):  # noqa: F811
+    response = client_as("operator").get("/runs/new",
+                                         params={"device_serial": "<script>alert(1)</script>"})
     assert "<script>alert(1)</script>" not in response.text
     assert "&lt;script&gt;alert(1)&lt;/script&gt;" in response.text
 
 
-def test_an_unknown_device_is_a_readable_404(client):  # noqa: F811
-    response = client.get("/devices/NO-SUCH-UNIT")
+def test_an_unknown_device_is_a_readable_404(client_as):  # noqa: F811
+    response = client_as("qa").get("/devices/NO-SUCH-UNIT")
     assert response.status_code == 404
     assert "no device with serial" in response.text and "<!doctype html>" in response.text

@@ -4,8 +4,8 @@ from __future__ import annotations
 import pytest
 
 from app.db import make_engine, make_session_factory, upgrade_database
-from app.services.limits import (FAIL, MARGINAL, NO_LIMIT, PASS, AcceptanceLimit, judge,
-                                 load_limits, worst)
+from app.models import AcceptanceLimit
+from app.services.limits import FAIL, MARGINAL, NO_LIMIT, PASS, judge, load_limits, worst
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,50 @@
+"""The admin page (admins only): users, API tokens, stations with revoke, and the audit log
+(who started, aborted, re-analysed, reviewed and exported what, and when)."""
+from __future__ import annotations
+
+from fastapi import APIRouter, Query, Request
+
+from app.deps import AdminUser, HubDep, SessionDep
+from app.pages.templating import render, see_other
+from app.services import NotFound, audit, revocations, stations, tokens, users
+
+router = APIRouter(prefix="/admin")
+AUDIT_PAGE_SIZE = 100
+
+
+@router.get("")
+def view_admin(request: Request, session: SessionDep, hub: HubDep, _admin: AdminUser,
+               action: str = Query("", max_length=32), actor: str = Query("", max_length=128),
+               subject: str = Query("", max_length=128),
+               before_id: int | None = Query(None, ge=1)):
+    events = audit.list_events(session, action=action or None, actor=actor.strip() or None,
+                               subject=subject.strip() or None, before_id=before_id,
+                               limit=AUDIT_PAGE_SIZE + 1)
+    online = hub.online_stations() if hub is not None else {}
+    return render(request, "admin.html", {
+        "section": "admin", "users": users.list_users(session),
+        "tokens": tokens.list_tokens(session),
+        "stations": [(s, s.name in online) for s in stations.list_stations(session)],
+        "events": events[:AUDIT_PAGE_SIZE], "has_older": len(events) > AUDIT_PAGE_SIZE,
+        "actions": audit.ACTIONS, "filters": {"action": action, "actor": actor.strip(),
+                                              "subject": subject.strip()}})
+
+
+@router.post("/stations/{name}/revoke")
+def revoke_station_from_page(request: Request, session: SessionDep, admin: AdminUser, name: str):
+    try:
+        revocations.revoke_station(session, admin.username, name)
+    except NotFound as exc:
+        return render(request, "error.html", {"message": exc.message}, status_code=404)
+    session.commit()
+    return see_other(request, str(request.url_for("view_admin").path) + "#stations")
+
+
+@router.post("/tokens/{name}/revoke")
+def revoke_token_from_page(request: Request, session: SessionDep, admin: AdminUser, name: str):
+    try:
+        revocations.revoke_token(session, admin.username, name)
+    except NotFound as exc:
+        return render(request, "error.html", {"message": exc.message}, status_code=404)
+    session.commit()
+    return see_other(request, str(request.url_for("view_admin").path) + "#tokens")
