@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from urllib.parse import quote
 
 import httpx
 import pytest
@@ -191,7 +192,7 @@ def screenshot(page: Page, name: str) -> Path:
 
 def log_in(page: Page, server: Server, username: str, next_path: str = "/") -> None:
     """Through the login form, as a person would; lands on `next_path`."""
-    page.goto(f"{server.url}/login?next={next_path}")
+    page.goto(f"{server.url}/login?next={quote(next_path, safe='')}")
     page.fill("#username", username)
     page.fill("#password", PASSWORDS[username])
     page.get_by_test_id("login").click()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from playwright.sync_api import Page, expect
 
-from tests.pages.conftest import STATION, screenshot, wait_until
+from tests.pages.conftest import OPERATOR, STATION, log_in, screenshot, wait_until
 
 STEP_ROWS = "#live-steps tr[data-step-index]"
 
@@ -13,7 +13,7 @@ def test_reload_restart_and_abort(page: Page, server, station):
     run = server.api().post("/api/v1/runs", json={
         "station": STATION, "device_serial": "WIMU-0100", "profile": "gyrfine",
         "orientation": "+z"}).json()
-    page.goto(f"{server.url}/runs/{run['id']}/live")
+    log_in(page, server, OPERATOR, next_path=f"/runs/{run['id']}/live")
     wait_until(lambda: page.locator(STEP_ROWS).count() >= 2, 60, "two steps on the live page")
 
     dashboard = page.context.new_page()

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from playwright.sync_api import Page, expect
 
-from tests.pages.conftest import STATION, screenshot
+from tests.pages.conftest import OPERATOR, STATION, log_in, screenshot
 
 
 def test_errors_and_an_offline_station(page: Page, server):
-    page.goto(server.url + "/runs/new")
+    log_in(page, server, OPERATOR, next_path="/runs/new")
     page.get_by_test_id("start").click()
     expect(page.get_by_test_id("error-station")).to_contain_text("Choose the station")
     expect(page.get_by_test_id("error-device_serial")).to_contain_text("Scan or type")
@@ -17,7 +17,6 @@ def test_errors_and_an_offline_station(page: Page, server):
     page.fill("#orientation", "+q")
     page.select_option("#profile", "acctst")  # re-renders: radius now required
     expect(page.locator("label[for=radius_m]")).to_contain_text("required")
-    page.fill("#operator", "Ann Operator")
     page.get_by_test_id("start").click()
     expect(page.get_by_test_id("error-station")).to_contain_text("offline")
     expect(page.get_by_test_id("error-device_serial")).to_contain_text("expected 1-32")
@@ -38,9 +37,8 @@ def test_a_busy_station_is_refused(page: Page, server, station):
     run = server.api().post("/api/v1/runs", json={
         "station": STATION, "device_serial": "WIMU-0200", "profile": "gyrfine",
         "orientation": "+z"}).json()
-    page.goto(server.url + f"/runs/new?station={STATION}")
+    log_in(page, server, OPERATOR, next_path=f"/runs/new?station={STATION}")
     page.fill("#device_serial", "WIMU-0201")
-    page.fill("#operator", "Ben Operator")
     page.get_by_test_id("start").click()
     expect(page.get_by_test_id("error-station")).to_contain_text(f"busy with run {run['id']}")
     server.api().post(f"/api/v1/runs/{run['id']}/abort", json={})
