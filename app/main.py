@@ -8,6 +8,8 @@ from __future__ import annotations
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from starlette.exceptions import HTTPException
 from fastapi.responses import JSONResponse
 
 from app.auth.access import NotAuthenticated
@@ -17,7 +19,7 @@ from app.routes.api import api_router
 from app.services import ServiceError, profiles, stations
 from app.settings import Settings
 
-from app.routes import agent_ws, auth, pages
+from app.routes import agent_ws, api_errors, auth, pages
 from app.services.station_hub import StationHub
 
 OPENAPI_TAGS = [
@@ -67,6 +69,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.session_factory = session_factory
     app.state.hub = StationHub(session_factory)
     app.add_exception_handler(ServiceError, _service_error)
+    app.add_exception_handler(RequestValidationError, api_errors.validation_error)
+    app.add_exception_handler(HTTPException, api_errors.http_error)
     app.add_exception_handler(NotAuthenticated, redirect_to_login)
     app.include_router(api_router)
     app.include_router(agent_ws.router)

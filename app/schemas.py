@@ -4,15 +4,25 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from app.models import as_utc
 
 RunKind = Literal["calibration", "verification", "rerun"]
 RunStatus = Literal["queued", "running", "completed", "aborted", "error"]
 QaState = Literal["pending", "approved", "rejected"]
 
 
-class _Orm(BaseModel):
+class OrmModel(BaseModel):
     model_config = ConfigDict(from_attributes=True)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _aware_utc(cls, value: Any) -> Any:
+        # SQLite hands stored times back naive; the schema promises RFC 3339 date-times,
+        # which carry an offset.
+        return as_utc(value) if isinstance(value, datetime) else value
+
 
 
 class Message(BaseModel):
@@ -21,7 +31,7 @@ class Message(BaseModel):
     detail: str
 
 
-class StationPublic(_Orm):
+class StationPublic(OrmModel):
     name: str
     revoked: bool
     created_at: datetime
@@ -29,7 +39,7 @@ class StationPublic(_Orm):
     online: bool = Field(False, description="An agent is connected now.")
 
 
-class ProfilePublic(_Orm):
+class ProfilePublic(OrmModel):
     name: str
     program: str = Field(description="The controller's stored program (`EXEC <program>`).")
     stimulus: str = Field(description="rate | centripetal | azimuth")
@@ -40,14 +50,14 @@ class ProfilePublic(_Orm):
                                         "controller's power-up radius).")
 
 
-class DevicePublic(_Orm):
+class DevicePublic(OrmModel):
     serial: str = Field(description="Upper-case; looked up case-insensitively.")
     model: str | None
     created_at: datetime
     run_count: int = 0
 
 
-class CalibrationPublic(_Orm):
+class CalibrationPublic(OrmModel):
     id: int
     run_id: int
     channel: str
@@ -67,7 +77,7 @@ class CalibrationPublic(_Orm):
     created_by: str
 
 
-class ReviewPublic(_Orm):
+class ReviewPublic(OrmModel):
     id: int
     calibration_id: int
     state: Literal["approved", "rejected"]
@@ -81,7 +91,7 @@ class CalibrationDetail(CalibrationPublic):
     reviews: list[ReviewPublic]
 
 
-class StepPublic(_Orm):
+class StepPublic(OrmModel):
     index: int
     commanded_rate_dps: float
     n_samples: int
@@ -105,7 +115,7 @@ class RunAbort(BaseModel):
     reason: str = Field("aborted through the API", max_length=2000)
 
 
-class RunPublic(_Orm):
+class RunPublic(OrmModel):
     id: int
     device_serial: str
     station: str = Field(validation_alias="station_name")

@@ -6,12 +6,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.schemas import OrmModel
+
 Role = Literal["operator", "qa", "admin"]
 TokenScope = Literal["export"]
-
-
-class _Orm(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
 
 
 class Me(BaseModel):
@@ -36,7 +34,7 @@ class UserUpdate(BaseModel):
     disabled: bool | None = Field(None, description="True ends the user's sessions.")
 
 
-class UserPublic(_Orm):
+class UserPublic(OrmModel):
     username: str
     role: Role
     disabled: bool
@@ -50,7 +48,7 @@ class TokenCreate(BaseModel):
     scope: TokenScope = "export"
 
 
-class TokenPublic(_Orm):
+class TokenPublic(OrmModel):
     name: str
     scope: TokenScope
     created_at: datetime
@@ -72,7 +70,7 @@ class StationCreated(BaseModel):
     token: str = Field(description="The agent's token; shown once, only its hash is stored.")
 
 
-class AuditEventPublic(_Orm):
+class AuditEventPublic(OrmModel):
     id: int
     at: datetime
     actor: str = Field(description="A username, 'token:<name>', a station, or 'server'.")

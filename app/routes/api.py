@@ -5,6 +5,7 @@ from fastapi import APIRouter
 
 from app.routes import (admin, api_calibrations, api_catalog, api_devices, api_export,
                         api_imports, api_runs, auth)
+from app.routes.api_errors import MAX_BODY_BYTES, REFUSED_BODY_RESPONSES
 from app.schemas import Message
 
 # Every route needs a login or a token (app/deps.py); say so once for all of them.
@@ -12,9 +13,10 @@ AUTH_RESPONSES = {
     401: {"model": Message, "description": "Not logged in, or an unknown or revoked token; "
           "WWW-Authenticate names the schemes."},
     403: {"model": Message, "description": "Logged in, but the role, the token's scope or "
-          "the CSRF token is wrong; the message says which."}}
+          "the CSRF token is wrong; the message says which."},
+    **REFUSED_BODY_RESPONSES}
 
-api_router = APIRouter(prefix="/api/v1")
+api_router = APIRouter(prefix="/api/v1", max_body_size=MAX_BODY_BYTES)
 for module in (api_devices, api_runs, api_calibrations, api_export, api_catalog, api_imports,
                admin):
     api_router.include_router(module.router, responses=AUTH_RESPONSES)

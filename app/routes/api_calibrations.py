@@ -4,6 +4,7 @@ from __future__ import annotations
 from fastapi import APIRouter, status
 
 from app.deps import QaUser, Reader, SessionDep
+from app.routes.api_params import RecordId
 from app.schemas import (CalibrationDetail, CalibrationPublic, Message, Reanalyse,
                          ReviewCreate, ReviewPublic)
 from app.services import calibrations
@@ -13,7 +14,7 @@ router = APIRouter(tags=["calibrations"])
 
 @router.get("/runs/{run_id}/calibrations", response_model=list[CalibrationPublic],
             responses={404: {"model": Message}})
-def read_run_calibrations(session: SessionDep, _reader: Reader, run_id: int) -> list:
+def read_run_calibrations(session: SessionDep, _reader: Reader, run_id: RecordId) -> list:
     """Every version of every channel of the run."""
     return calibrations.list_for_run(session, run_id)
 
@@ -23,7 +24,7 @@ def read_run_calibrations(session: SessionDep, _reader: Reader, run_id: int) -> 
                  404: {"model": Message}, 409: {"model": Message, "description":
                                                 "The run is not completed."},
                  422: {"model": Message, "description": "The engine cannot analyse it."}})
-def reanalyse_run(session: SessionDep, user: QaUser, run_id: int, body: Reanalyse) -> list:
+def reanalyse_run(session: SessionDep, user: QaUser, run_id: RecordId, body: Reanalyse) -> list:
     """Re-analyse the stored raw steps with another method or threshold: a new version."""
     stored = calibrations.reanalyse(session, run_id, body.method, body.threshold, user.username)
     session.commit()
@@ -32,7 +33,7 @@ def reanalyse_run(session: SessionDep, user: QaUser, run_id: int, body: Reanalys
 
 @router.get("/calibrations/{calibration_id}", response_model=CalibrationDetail,
             responses={404: {"model": Message}})
-def read_calibration(session: SessionDep, _reader: Reader, calibration_id: int):
+def read_calibration(session: SessionDep, _reader: Reader, calibration_id: RecordId):
     return calibrations.get_calibration(session, calibration_id)
 
 
@@ -40,7 +41,8 @@ def read_calibration(session: SessionDep, _reader: Reader, calibration_id: int):
              status_code=status.HTTP_201_CREATED, responses={
                  404: {"model": Message},
                  409: {"model": Message, "description": "Already in that state."}})
-def create_review(session: SessionDep, user: QaUser, calibration_id: int, body: ReviewCreate):
+def create_review(session: SessionDep, user: QaUser, calibration_id: RecordId,
+                  body: ReviewCreate):
     """Approve or reject a calibration as the logged-in reviewer; the decision is appended,
     never overwritten."""
     event = calibrations.review(session, calibration_id, body.state, user.username,

@@ -4,6 +4,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Query
 
 from app.deps import Reader, SessionDep
+from app.routes.api_params import Offset
 from app.schemas import DeviceCalibration, DeviceHistory, DevicePublic, Message
 from app.services import calibrations, devices
 
@@ -14,7 +15,7 @@ NOT_FOUND = {404: {"model": Message, "description": "No device with that serial.
 @router.get("", response_model=list[DevicePublic])
 def read_devices(session: SessionDep, _reader: Reader, q: str | None = Query(None, max_length=32,
                  description="Part of a serial, any case."),
-                 limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0)) -> list:
+                 limit: int = Query(100, ge=1, le=1000), offset: Offset = 0) -> list:
     return [DevicePublic.model_validate(d).model_copy(update={"run_count": n})
             for d, n in devices.search_devices(session, q, limit, offset)]
 

@@ -10,7 +10,12 @@ from app.services import imports
 router = APIRouter(prefix="/imports", tags=["imports"])
 
 
-@router.post("", response_model=RunDetail, status_code=status.HTTP_201_CREATED, responses={
+# The archive, plus room for the form's other fields and multipart framing.
+MAX_UPLOAD_BYTES = imports.MAX_ARCHIVE_BYTES + 64 * 1024
+
+
+@router.post("", response_model=RunDetail, status_code=status.HTTP_201_CREATED,
+             max_body_size=MAX_UPLOAD_BYTES, responses={
     404: {"model": Message, "description": "Unknown station or profile."},
     409: {"model": Message, "description": "This run directory was already imported, or the "
           "station is revoked."},

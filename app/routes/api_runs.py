@@ -6,6 +6,7 @@ from fastapi.responses import PlainTextResponse
 
 from agent.rundir import format_step_csv
 from app.deps import HubDep, OperatorUser, Reader, SessionDep
+from app.routes.api_params import Offset, RecordId, StepIndex
 from app.schemas import Message, RunAbort, RunCreate, RunDetail, RunPublic, RunStatus, StepPublic
 from app.services import run_control, runs
 
@@ -13,10 +14,11 @@ router = APIRouter(prefix="/runs", tags=["runs"])
 NOT_FOUND = {404: {"model": Message, "description": "No such run (or step)."}}
 
 
-@router.get("", response_model=list[RunPublic])
+@router.get("", response_model=list[RunPublic], responses={
+    404: {"model": Message, "description": "The station or device filter names none."}})
 def read_runs(session: SessionDep, _reader: Reader, run_status: RunStatus | None = Query(None, alias="status"),
               station: str | None = None, device_serial: str | None = None,
-              limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0)) -> list:
+              limit: int = Query(100, ge=1, le=1000), offset: Offset = 0) -> list:
     """Runs, newest first, optionally filtered."""
     return runs.list_runs(session, status=run_status, station_name=station,
                           device_serial=device_serial, limit=limit, offset=offset)
@@ -40,14 +42,14 @@ async def create_run(session: SessionDep, hub: HubDep, user: OperatorUser, body:
 
 
 @router.get("/{run_id}", response_model=RunDetail, responses=NOT_FOUND)
-def read_run(session: SessionDep, _reader: Reader, run_id: int):
+def read_run(session: SessionDep, _reader: Reader, run_id: RecordId):
     """The run's status, its steps so far and its calibrations."""
     return runs.get_run(session, run_id)
 
 
 @router.post("/{run_id}/abort", response_model=RunPublic, responses={
     **NOT_FOUND, 409: {"model": Message, "description": "The run already finished."}})
-async def abort_run(session: SessionDep, hub: HubDep, user: OperatorUser, run_id: int,
+async def abort_run(session: SessionDep, hub: HubDep, user: OperatorUser, run_id: RecordId,
                     body: RunAbort | None = None):
     """Ask the station to stop the run; the run becomes aborted when the agent confirms."""
     reason = (body or RunAbort()).reason
@@ -55,7 +57,7 @@ async def abort_run(session: SessionDep, hub: HubDep, user: OperatorUser, run_id
 
 
 @router.get("/{run_id}/steps", response_model=list[StepPublic], responses=NOT_FOUND)
-def read_steps(session: SessionDep, _reader: Reader, run_id: int) -> list:
+def read_steps(session: SessionDep, _reader: Reader, run_id: RecordId) -> list:
     return runs.get_run(session, run_id).steps
 
 
@@ -63,8 +65,8 @@ def read_steps(session: SessionDep, _reader: Reader, run_id: int) -> list:
     **NOT_FOUND, 200: {"description": "JSON arrays, or the run directory's step CSV with "
                        "format=csv or Accept: text/csv.",
                        "content": {"application/json": {}, "text/csv": {}}}})
-def read_step_samples(session: SessionDep, _reader: Reader, request: Request, run_id: int,
-                      index: int,
+def read_step_samples(session: SessionDep, _reader: Reader, request: Request, run_id: RecordId,
+                      index: StepIndex,
                       format: str | None = Query(None, pattern="^(json|csv)$")):
     """The step's raw samples: time, reported table rate and integer codes per channel."""
     step, data, names = runs.step_samples(session, run_id, index)
