@@ -30,21 +30,18 @@ def view_admin(request: Request, session: SessionDep, hub: HubDep, _admin: Admin
                                               "subject": subject.strip()}})
 
 
-@router.post("/stations/{name}/revoke")
-def revoke_station_from_page(request: Request, session: SessionDep, admin: AdminUser, name: str):
+# What the page may revoke: the URL's kind -> the service that revokes and audits it.
+REVOCABLE = {"stations": revocations.revoke_station, "tokens": revocations.revoke_token}
+
+
+@router.post("/{kind}/{name}/revoke")
+def revoke_from_page(request: Request, session: SessionDep, admin: AdminUser, kind: str,
+                     name: str):
     try:
-        revocations.revoke_station(session, admin.username, name)
+        if kind not in REVOCABLE:
+            raise NotFound(f"nothing to revoke under {kind!r}: expected stations or tokens")
+        REVOCABLE[kind](session, admin.username, name)
     except NotFound as exc:
         return render(request, "error.html", {"message": exc.message}, status_code=404)
     session.commit()
-    return see_other(request, str(request.url_for("view_admin").path) + "#stations")
-
-
-@router.post("/tokens/{name}/revoke")
-def revoke_token_from_page(request: Request, session: SessionDep, admin: AdminUser, name: str):
-    try:
-        revocations.revoke_token(session, admin.username, name)
-    except NotFound as exc:
-        return render(request, "error.html", {"message": exc.message}, status_code=404)
-    session.commit()
-    return see_other(request, str(request.url_for("view_admin").path) + "#tokens")
+    return see_other(request, str(request.url_for("view_admin").path) + f"#{kind}")
