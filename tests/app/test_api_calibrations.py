@@ -46,8 +46,9 @@ def test_reanalyse_adds_a_version_and_reviews_are_history(client_as, completed_r
     assert response.status_code == 201
     assert {c["version"] for c in response.json()} == {2}
     assert {c["created_by"] for c in response.json()} == {"qa-kim"}
-    refused = client.post(f"/api/v1/runs/{run_id}/calibrations", json={"method": "slope"})
-    assert refused.status_code == 422 and "cannot be analysed" in refused.json()["detail"]
+    slope = client.post(f"/api/v1/runs/{run_id}/calibrations", json={"method": "slope"})
+    assert slope.status_code == 201
+    assert {(c["version"], c["method"]) for c in slope.json()} == {(3, "slope")}
     target = _aligned(client, run_id, version=2)
     for state in ("approved", "rejected"):
         url = f"/api/v1/calibrations/{target['id']}/reviews"

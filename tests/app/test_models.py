@@ -119,9 +119,8 @@ def test_reanalyse_adds_versions_and_review_appends_events(session, completed_ru
     run_id = completed_run()
     added = calibrations.reanalyse(session, run_id, "robust", None, "qa")
     assert {c.version for c in added} == {2} and {c.created_by for c in added} == {"qa"}
-    # The slope method needs more steps than the quick profile has: refused, nothing stored.
-    with pytest.raises(Invalid, match="cannot be analysed"):
-        calibrations.reanalyse(session, run_id, "slope", None, "qa")
+    slope = calibrations.reanalyse(session, run_id, "slope", None, "qa")
+    assert {(c.version, c.method) for c in slope} == {(3, "slope")}
     target = next(c for c in added if c.channel == "gyro_z_440")
     calibrations.review(session, target.id, "approved", "qa", "ok")
     calibrations.review(session, target.id, "rejected", "qa", "second look")
