@@ -1,7 +1,7 @@
 """Refused API requests all answer one body, `{"detail": "<what was wrong, what was
 expected>"}` (schemas.Message): FastAPI's own validation errors are folded into that text,
-and its terse 400 and 413 say what was expected, so a client reads every refusal the same
-way. Pages keep FastAPI's defaults."""
+and its terse 400 says what was expected, so a client reads every refusal the same way.
+Pages keep FastAPI's defaults."""
 from __future__ import annotations
 
 from fastapi import Request
@@ -21,17 +21,15 @@ MAX_BODY_BYTES = 1024 * 1024
 REFUSED_BODY_RESPONSES = {
     400: {"model": Message, "description": "The body cannot be parsed (not UTF-8 JSON, or "
           "a broken multipart form)."},
-    413: {"model": Message, "description": "The body is larger than the route accepts."},
+    413: {"description": "The body is larger than the route accepts (1 MiB; an import's "
+          "archive: docs/import.md). Plain text: the server stops reading before any route."},
     422: {"model": Message, "description": "A parameter or the body is malformed; the "
           "message names it and says what was expected."}}
-# FastAPI's and Starlette's own words for these, and what we say instead.
+# FastAPI's own words for this, and what we say instead.
 REWORDED = {
     (400, "There was an error parsing the body"):
         "the body cannot be parsed: expected UTF-8 JSON (Content-Type: application/json), "
         "or a multipart form where the route takes a file",
-    (413, "Content Too Large"):
-        f"the body is too large: expected at most {MAX_BODY_BYTES} bytes (an import's "
-        "archive: see docs/import.md)",
 }
 
 
