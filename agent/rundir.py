@@ -114,47 +114,99 @@ def _require(header: dict[str, Any], key: str, where: Path) -> Any:
     return header[key]
 
 
+def _is_number(value: Any) -> bool:
+    # bool is an int to Python, never a quantity here; NaN/Infinity are valid JSON to json.
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value))
+
+
+def _read_text(where: Path, missing: str) -> str:
+    try:
+        return where.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise RunDirError(f"{where}: no such file{missing}") from None
+    except UnicodeDecodeError as exc:
+        raise RunDirError(f"{where}: not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise RunDirError(f"{where}: cannot be read ({exc.strerror})") from None
+
+
+def _check_channels(channels: Any, where: Path) -> None:
+    if not isinstance(channels, list) or not channels:
+        raise RunDirError(f"{where}: channels must be a non-empty list of "
+                          "{name, kind, unit} objects")
+    names = set()
+    for i, ch in enumerate(channels):
+        if not (isinstance(ch, dict) and all(isinstance(ch.get(k), str) and ch.get(k)
+                                             for k in ("name", "kind", "unit"))):
+            raise RunDirError(f"{where}: channels[{i}] needs text fields name, kind and unit")
+        if ch["name"] in names or ch["name"] in ("t_s", "table_rate_dps"):
+            raise RunDirError(f"{where}: channels[{i}]: name {ch['name']!r} is used twice")
+        names.add(ch["name"])
+
+
+def _check_steps(steps: Any, where: Path) -> None:
+    if not isinstance(steps, list):
+        raise RunDirError(f"{where}: steps must be a list of "
+                          "{index, commanded_rate_dps, file} objects")
+    indices = set()
+    for i, step in enumerate(steps):
+        if not isinstance(step, dict) or not {"index", "commanded_rate_dps", "file"} <= step.keys():
+            raise RunDirError(f"{where}: steps[{i}] needs index, commanded_rate_dps and file")
+        index = step["index"]
+        if not isinstance(index, int) or isinstance(index, bool) or index < 0:
+            raise RunDirError(f"{where}: steps[{i}].index {index!r}: expected a whole "
+                              "number >= 0")
+        if index in indices:
+            raise RunDirError(f"{where}: steps[{i}].index {index} appears twice")
+        indices.add(index)
+        if not _is_number(step["commanded_rate_dps"]):
+            raise RunDirError(f"{where}: steps[{i}].commanded_rate_dps "
+                              f"{step['commanded_rate_dps']!r}: expected a finite number")
+        name = step["file"]
+        if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
+            raise RunDirError(f"{where}: steps[{i}].file {name!r}: expected a plain file name "
+                              "inside the run directory")
+
+
 def read_header(path: Path) -> dict[str, Any]:
     where = Path(path) / "run.json"
-    try:
-        text = where.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise RunDirError(f"{where}: no such file; a run directory holds run.json") from None
+    text = _read_text(where, "; a run directory holds run.json")
     try:
         header = json.loads(text)
     except json.JSONDecodeError as exc:
         raise RunDirError(f"{where}:{exc.lineno}: not valid JSON ({exc.msg})") from None
+    except (ValueError, RecursionError):
+        raise RunDirError(f"{where}: not valid JSON (a number or nesting too large)") from None
     if not isinstance(header, dict):
         raise RunDirError(f"{where}: expected a JSON object")
     fmt = _require(header, "format", where)
     if fmt != FORMAT:
         raise RunDirError(f"{where}: format {fmt!r}; expected {FORMAT!r}")
     stimulus = _require(header, "stimulus", where)
-    if stimulus not in STIMULI:
+    if not isinstance(stimulus, str) or stimulus not in STIMULI:
         raise RunDirError(f"{where}: stimulus {stimulus!r}; expected one of {STIMULI}")
     if stimulus == "centripetal":
         radius_m = header.get("radius_m")
-        if not isinstance(radius_m, (int, float)) or not radius_m > 0:
+        if not _is_number(radius_m) or not radius_m > 0:
             raise RunDirError(f"{where}: a centripetal run needs radius_m > 0, got {radius_m!r}")
-        if header.get("centripetal_sign") not in (1, -1):
+        sign = header.get("centripetal_sign")
+        if isinstance(sign, bool) or sign not in (1, -1):
             raise RunDirError(f"{where}: centripetal_sign must be 1 or -1")
     for key in ("device_serial", "sample_rate_hz", "channels", "steps"):
         _require(header, key, where)
-    for i, ch in enumerate(header["channels"]):
-        if not isinstance(ch, dict) or not {"name", "kind", "unit"} <= ch.keys():
-            raise RunDirError(f"{where}: channels[{i}] needs name, kind and unit")
-    for i, step in enumerate(header["steps"]):
-        if not isinstance(step, dict) or not {"index", "commanded_rate_dps", "file"} <= step.keys():
-            raise RunDirError(f"{where}: steps[{i}] needs index, commanded_rate_dps and file")
+    if not isinstance(header["device_serial"], str) or not header["device_serial"].strip():
+        raise RunDirError(f"{where}: device_serial must be non-empty text")
+    if not _is_number(header["sample_rate_hz"]) or not header["sample_rate_hz"] > 0:
+        raise RunDirError(f"{where}: sample_rate_hz {header['sample_rate_hz']!r}: expected a "
+                          "number > 0")
+    _check_channels(header["channels"], where)
+    _check_steps(header["steps"], where)
     return header
 
 
 def _parse_step_csv(where: Path, expected_header: list[str]) -> np.ndarray:
-    try:
-        text = where.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise RunDirError(f"{where}: no such file (named in run.json)") from None
-    lines = text.splitlines()
+    lines = _read_text(where, " (named in run.json)").splitlines()
     if not lines or lines[0].strip().split(",") != expected_header:
         got = lines[0] if lines else "(empty file)"
         raise RunDirError(f"{where}:1: header {got!r}; expected {','.join(expected_header)!r}")
@@ -191,20 +243,17 @@ def read_run_dir(path: Path) -> RunData:
     steps = []
     for entry in header["steps"]:
         where = path / entry["file"]
-        if Path(entry["file"]).name != entry["file"]:
-            raise RunDirError(f"{path / 'run.json'}: step file {entry['file']!r} must be a plain "
-                              "file name inside the run directory")
         table = _parse_step_csv(where, expected)
         codes = table[:, 2:]
         rounded = np.rint(codes)
+        if codes.size and np.abs(codes).max() >= 2**31:
+            row = int(np.argwhere(np.abs(codes) >= 2**31)[0][0])
+            raise RunDirError(f"{where}:{row + 2}: raw code out of range (|code| < 2^31)")
         if not np.array_equal(codes, rounded):
             row = int(np.argwhere(codes != rounded)[0][0])
             raise RunDirError(f"{where}:{row + 2}: raw codes must be integers")
-        commanded = entry["commanded_rate_dps"]
-        if not isinstance(commanded, (int, float)) or not math.isfinite(commanded):
-            raise RunDirError(f"{path / 'run.json'}: step {entry['index']}: "
-                              f"commanded_rate_dps {commanded!r} is not a number")
-        steps.append(StepData(index=int(entry["index"]), commanded_rate_dps=float(commanded),
+        steps.append(StepData(index=entry["index"],
+                              commanded_rate_dps=float(entry["commanded_rate_dps"]),
                               t_s=table[:, 0].copy(), table_rate_dps=table[:, 1].copy(),
                               codes=rounded.astype(np.int64)))
     steps.sort(key=lambda s: s.index)

@@ -43,14 +43,6 @@ def _read_expecting_only_run_dir_error(run_dir) -> None:
         assert str(run_dir) in str(exc), f"message names no file: {exc}"
 
 
-# Reported to the owner of agent/rundir.py: read_header checks that fields exist but not
-# their types, so e.g. "channels": 5 or "steps": [{"file": 3, ...}] raise TypeError, and
-# "index": "x" a plain ValueError, instead of RunDirError naming run.json.
-TYPE_UNCHECKED = pytest.mark.xfail(strict=True, raises=(TypeError, ValueError, AttributeError),
-                                   reason="agent/rundir.py does not check header field types")
-
-
-@TYPE_UNCHECKED
 @FUZZ
 @given(key=st.sampled_from(HEADER_KEYS), value=json_values)
 @example(key="channels", value=5)
@@ -62,7 +54,6 @@ def test_mutated_header_field(pristine, tmp_path_factory, key, value):
     _read_expecting_only_run_dir_error(run_dir)
 
 
-@TYPE_UNCHECKED
 @FUZZ
 @given(field=st.sampled_from(["index", "commanded_rate_dps", "file"]), value=json_values)
 @example(field="file", value=3)
@@ -91,10 +82,6 @@ def test_mutated_step_csv(pristine, tmp_path_factory, data):
         assert "step_003.csv" in str(exc)
 
 
-# Reported too: read_header's read_text lets UnicodeDecodeError escape for a run.json that
-# is not UTF-8 (so does _parse_step_csv for a step file).
-@pytest.mark.xfail(strict=True, raises=UnicodeDecodeError,
-                   reason="agent/rundir.py does not turn a non-UTF-8 file into RunDirError")
 @FUZZ
 @given(garbage=st.binary(max_size=64))
 @example(garbage=b"\x80")
