@@ -44,8 +44,10 @@ from agent.profiles import RADIUS_VARIABLE, Profile, check_radius, get_profile
 from agent.rundir import RunDirWriter
 
 _SEQUENCE_MODULO = 65536
-# How long one wait for a status line lasts: bounds how late abort() and silence are seen.
+# How long the capture waits for an event: bounds how late abort() and silence are seen.
 _POLL_S = 0.05
+# How long one device read waits: bounds how long stopping a pump takes at the run's end.
+_PUMP_POLL_S = 0.01
 # After the program's DONE, how long (wall) the last step may wait for its samples to arrive.
 _FINAL_SAMPLES_WAIT_S = 1.0
 # Bursts the device clock remembers (about a second of the simulator's chunks): the oldest
@@ -186,17 +188,15 @@ class _Pump(threading.Thread):
     def run(self) -> None:
         while not self._stopping.is_set():
             try:
-                item = self.read(_POLL_S)
+                item = self.read(_PUMP_POLL_S)
             except DeviceError as exc:
                 self.events.put((self.source, time.monotonic(), exc))
                 return
             if item:
                 self.events.put((self.source, time.monotonic(), item))
 
-    def stop(self) -> None:
+    def request_stop(self) -> None:
         self._stopping.set()
-        if self.is_alive():
-            self.join()
 
 
 class _StepWindow:
@@ -300,7 +300,10 @@ class Capture:
         finally:
             # Teardown always runs. The pumps first: the driver has one caller at a time.
             for pump in pumps:
-                pump.stop()
+                pump.request_stop()
+            for pump in pumps:
+                if pump.is_alive():
+                    pump.join()
             self.turntable.stop()
             self._write_ready_steps(every=True)
             counts = self._run_counts()

@@ -88,10 +88,11 @@ class SimulatedStation:
         if self._control_dir is not None:
             shutil.rmtree(self._control_dir, ignore_errors=True)
             self._control_dir = None
+        # Ports first: a device thread blocked writing to a port nobody reads (the agent
+        # already closed its end) is released only by the port closing under it.
+        self.turntable.unplug()
+        self.base_station.unplug()
         self.turntable.stop()
-        self.base_station.stop()
-        self._turntable_pty.close()
-        self._base_station_pty.close()
 
     def __enter__(self) -> "SimulatedStation":
         return self.start()
