@@ -87,7 +87,11 @@ def main() -> int:
     rows = []
     for profile_name in args.profiles:
         for time_scale in args.time_scales:
-            runs = [one_run(profile_name, time_scale) for _ in range(args.repeats)]
+            runs = []
+            for _ in range(args.repeats):
+                runs.append(one_run(profile_name, time_scale))
+                print(f"{profile_name} x{time_scale:g}: {runs[-1]['overhead_pct']:.2f} % "
+                      "overhead", file=sys.stderr, flush=True)
             rows.append({
                 "profile": profile_name, "time_scale": time_scale, "runs": len(runs),
                 "expected_wall_s": runs[0]["expected_wall_s"],

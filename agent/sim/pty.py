@@ -18,6 +18,9 @@ class PtyDevice:
         self._master_fd, self._slave_fd = os.openpty()
         tty.setraw(self._master_fd)
         tty.setraw(self._slave_fd)
+        # Non-blocking: select() says "writable" when any room is left, and a blocking write
+        # of more than that would hang (holding the lock unplug() needs) once nobody reads.
+        os.set_blocking(self._master_fd, False)
         self.path = os.ttyname(self._slave_fd)
         self._lock = threading.Lock()
         self.closed = False
@@ -31,6 +34,8 @@ class PtyDevice:
             return b""
         try:
             return os.read(self._master_fd, max_bytes)
+        except BlockingIOError:
+            return b""
         except OSError as exc:
             # Linux answers EIO on the master once no client holds the slave open; the
             # slave is kept open by us, so EIO here means we were closed underneath.
@@ -48,7 +53,10 @@ class PtyDevice:
                 if not ready:
                     # Nobody is draining the port: drop, as a UART with a full FIFO would.
                     return
-                written = os.write(self._master_fd, view)
+                try:
+                    written = os.write(self._master_fd, view)
+                except BlockingIOError:
+                    continue  # the room select() saw is gone: wait for more
                 view = view[written:]
 
     def unplug(self) -> None:
