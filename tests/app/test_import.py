@@ -88,7 +88,11 @@ REFUSED_RUN_DIRS = [
      "stimulus"),
     ("run.json", lambda t: t.replace('"WIMU-IMP1"', '"WIMU <script>"'), "device serial"),
     ("run.json", lambda t: t.replace('"sample_rate_hz": 200.0', '"sample_rate_hz": NaN'),
-     "header.sample_rate_hz is nan"),
+     "sample_rate_hz nan: expected a number > 0"),
+    # A field the run-directory reader does not check still may not carry NaN into storage.
+    ("run.json", lambda t: t.replace('"software_version": "test-1"',
+                                     '"software_version": Infinity'),
+     "header.software_version is inf"),
     ("run.json", lambda t: t.replace('"orientation": "+z"', '"orientation": 7'),
      "send the orientation form field"),
 ]
