@@ -137,7 +137,7 @@ class StationHub:
         """Send `command` to the station; StationOffline / StationBusy if it cannot take it."""
         connection = self._connection(station_name)
         if connection.active_run_id is not None:
-            raise StationBusy(f"station {station_name!r} is running run "
+            raise StationBusy(f"station {station_name!r} is busy running run "
                               f"{connection.active_run_id}")
         connection.active_run_id = command.run_id  # before the await: no second start slips in
         self._run_live(command.run_id, station_name)
