@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from agent.protocol import (MAX_MESSAGE_BYTES, MAX_SAMPLES_PER_STEP, PROTOCOL_VERSION, Ack,
+from agent.protocol import (MAX_MESSAGE_BYTES, MAX_NESTING_DEPTH, MAX_SAMPLES_PER_STEP, PROTOCOL_VERSION, Ack,
                             Hello, PendingRun, ProtocolError, RunFinished, RunStarted, Samples,
                             Start, Status, StepMessage, Welcome, ack_subject,
                             parse_agent_message, parse_server_message)
@@ -94,6 +94,18 @@ def _step_dict(**samples_changes) -> dict:
     (json.dumps(_step_dict(codes="!!!")), "codes: expected base64 text"),
     (json.dumps(_step_dict(n_samples=MAX_SAMPLES_PER_STEP + 1)),
      f"less than or equal to {MAX_SAMPLES_PER_STEP}"),
+    ('{"type": "status", "state": "idle", "table_rate_dps": NaN}', "NaN is not a number"),
+    ('{"type": "run_started", "run_id": 1, "header": {"x": [Infinity]}}',
+     "Infinity is not a number"),
+    ('{"type": "status", "state": "idle", "elapsed_s": -1e999}', "overflows a 64-bit float"),
+    ('{"type": "status", "state": "idle", "step_index": ' + "1" * 5000 + "}",
+     "an integer of 5000 digits is beyond 64 bits"),
+    ('{"type": "status", "state": "idle", "step_index": -9223372036854775809}',
+     "an integer of 19 digits is beyond 64 bits"),
+    ('{"type": "run_started", "run_id": 1, "header": ' + "[" * 10**5 + "]" * 10**5 + "}",
+     f"nested deeper than {MAX_NESTING_DEPTH} levels"),
+    ('{"type": "run_started", "run_id": 1, "header": ' + "{\"a\": " * 40 + "1" + "}" * 41,
+     f"nested deeper than {MAX_NESTING_DEPTH} levels"),
 ])
 def test_bad_agent_messages_are_refused_saying_what_was_expected(frame, expected):
     with pytest.raises(ProtocolError) as info:
@@ -119,3 +131,11 @@ def test_non_finite_samples_are_refused():
 def test_codes_beyond_int32_cannot_be_encoded():
     with pytest.raises(ValueError, match="do not fit in int32"):
         Samples.from_arrays(np.zeros(1), np.zeros(1), np.array([[2**40]]))
+
+
+def test_the_extremes_a_database_column_holds_get_through():
+    status = parse_agent_message('{"type": "status", "state": "idle", "step_index": '
+                                 '-9223372036854775808, "packets_accepted": 9223372036854775807, '
+                                 '"table_rate_dps": 1.7976931348623157e308}')
+    assert (status.step_index, status.packets_accepted, status.table_rate_dps) == (
+        -2**63, 2**63 - 1, 1.7976931348623157e308)

@@ -64,12 +64,6 @@ def _stored_steps(session_factory) -> int:
 SAMPLES = {"encoding": "b64-le/1", "n_samples": 1, "n_channels": 1, "t_s": "AAAAAAAAAAA=",
            "table_rate_dps": "AAAAAAAAAAA=", "codes_dtype": "<i2", "codes": "AAA="}
 
-# Reported to the owner of agent/protocol.py: `_parse` catches only json.JSONDecodeError, so
-# json.loads's ValueError (an integer of more than 4300 digits) and RecursionError (deep
-# nesting) escape StationHub._handle and the connection drops without a close frame.
-PARSER_CRASH = pytest.mark.xfail(strict=True, raises=Exception, reason="agent/protocol.py "
-                                 "_parse lets ValueError/RecursionError of json.loads escape")
-
 # (case, frame, what the error must say)
 BAD_FRAMES = [
     ("not json", "{nope", "not valid JSON"),
@@ -83,7 +77,11 @@ BAD_FRAMES = [
     ("negative index", json.dumps({"type": "step", "run_id": 1, "index": -1,
                                    "commanded_rate_dps": 0, "samples": SAMPLES}), "index"),
     ("nan rate", '{"type": "step", "run_id": 1, "index": 0, "commanded_rate_dps": NaN, '
-     f'"samples": {json.dumps(SAMPLES)}}}', "commanded_rate_dps"),
+     f'"samples": {json.dumps(SAMPLES)}}}', "NaN is not a number JSON allows"),
+    ("infinity in a header", '{"type": "run_started", "run_id": "{run_id}", "header": '
+     '{"radius_m": -Infinity}}', "-Infinity is not a number JSON allows"),
+    ("float overflow", '{"type": "status", "state": "idle", "table_rate_dps": 1e400}',
+     "overflows a 64-bit float"),
     ("short base64", json.dumps({"type": "step", "run_id": 1, "index": 0,
                                  "commanded_rate_dps": 0,
                                  "samples": {**SAMPLES, "n_samples": 5}}), "bytes decoded"),
@@ -92,10 +90,15 @@ BAD_FRAMES = [
     ("long text", json.dumps({"type": "error", "message": "x" * 5000}), "message"),
     ("second hello", json.dumps({"type": "hello", "protocol_version": 1, "token": "t"}),
      "only the first message"),
-    pytest.param("huge integer", '{"type": "status", "state": "idle", "step_index": '
-                 + "9" * 5000 + "}", "status", marks=PARSER_CRASH),
-    pytest.param("deep nesting", '{"type": "run_started", "run_id": 1, "header": '
-                 + "[" * 100_000 + "]" * 100_000 + "}", "JSON", marks=PARSER_CRASH),
+    ("huge integer", '{"type": "status", "state": "idle", "step_index": ' + "9" * 5000 + "}",
+     "an integer of 5000 digits is beyond 64 bits"),
+    ("integer beyond int64", '{"type": "run_finished", "run_id": "{run_id}", "outcome": '
+     '"aborted", "steps_total": 0, "header": {"packets": {"accepted": 9223372036854775808}}}',
+     "beyond 64 bits"),
+    ("deep nesting", '{"type": "run_started", "run_id": 1, "header": '
+     + "[" * 100_000 + "]" * 100_000 + "}", "nested deeper than 32 levels"),
+    ("nesting under the recursion limit", '{"type": "run_started", "run_id": 1, "header": '
+     '{"a": ' + "[" * 900 + "]" * 900 + "}}", "nested deeper than 32 levels"),
     ("another station's run", json.dumps({"type": "run_finished", "run_id": 99999,
                                           "outcome": "completed", "steps_total": 0}),
      "no run with id 99999"),
