@@ -9,7 +9,7 @@ from datetime import datetime
 
 from fastapi import APIRouter, Query, status
 
-from app.deps import AdminUser, SessionDep
+from app.deps import AdminUser, HubDep, SessionDep
 from app.schemas import Message, StationPublic
 from app.schemas_auth import (AuditEventPublic, StationCreate, StationCreated, TokenCreate,
                               TokenCreated, TokenPublic, UserCreate, UserPublic, UserUpdate)
@@ -81,9 +81,11 @@ def create_station(session: SessionDep, admin: AdminUser, body: StationCreate):
 
 @router.post("/stations/{name}/revoke", response_model=StationPublic, tags=["stations"],
              responses=NOT_FOUND)
-def revoke_station(session: SessionDep, admin: AdminUser, name: str):
+def revoke_station(session: SessionDep, hub: HubDep, admin: AdminUser, name: str):
+    """Revoke the station's token; its connected agent, if any, is dropped (close code 4001)."""
     station = revocations.revoke_station(session, admin.username, name)
     session.commit()
+    revocations.disconnect_station(hub, station.name)
     return station
 
 

@@ -35,13 +35,15 @@ REVOCABLE = {"stations": revocations.revoke_station, "tokens": revocations.revok
 
 
 @router.post("/{kind}/{name}/revoke")
-def revoke_from_page(request: Request, session: SessionDep, admin: AdminUser, kind: str,
-                     name: str):
+def revoke_from_page(request: Request, session: SessionDep, hub: HubDep, admin: AdminUser,
+                     kind: str, name: str):
     try:
         if kind not in REVOCABLE:
             raise NotFound(f"nothing to revoke under {kind!r}: expected stations or tokens")
-        REVOCABLE[kind](session, admin.username, name)
+        revoked = REVOCABLE[kind](session, admin.username, name)
     except NotFound as exc:
         return render(request, "error.html", {"message": exc.message}, status_code=404)
     session.commit()
+    if kind == "stations":
+        revocations.disconnect_station(hub, revoked.name)
     return see_other(request, str(request.url_for("view_admin").path) + f"#{kind}")

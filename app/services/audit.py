@@ -12,7 +12,7 @@ from app.models import AuditEvent
 # Every action the server records (docs/security.md), for filters that offer a choice.
 ACTIONS = ("start", "abort", "reanalyse", "review", "export", "login", "login-refused",
            "logout", "user-add", "user-update", "token-create", "token-revoke", "station-add",
-           "station-revoke")
+           "station-revoke", "station-report")
 
 
 def record(session: Session, actor: str, action: str, subject: str,

@@ -2,15 +2,15 @@
 
 Glue between the protocol's messages (agent/protocol.py) and the run services: sync functions
 for a worker thread, each opening its own session. A station may only write to its own runs.
-A `ServiceError` means the message was refused as it stands (resending it will not help); any
-other exception is a storage failure that a later resend may get past.
+A `ServiceError` means the message was refused as it stands (resending it will not help);
+`StationRevoked` that the station may no longer write at all; any other exception is a
+storage failure that a later resend may get past.
 """
 from __future__ import annotations
 
 from sqlalchemy.orm import Session, sessionmaker
 
 from agent.protocol import Reliable, RunFinished, RunStarted, StepMessage
-from app.models import RUN_FINISHED
 from app.services import Conflict, runs, stations
 
 
@@ -23,10 +23,17 @@ def authenticate(session_factory: sessionmaker[Session], token: str) -> str | No
     return name
 
 
+class StationRevoked(Exception):
+    """The connection's station was revoked after its hello (e.g. by `wimucal station revoke`
+    in another process): the connection must end, as a hello with its token would."""
+
+
 def _check_owner(session: Session, station_name: str, run_id: int) -> None:
-    owner = runs.get_run(session, run_id).station.name
-    if owner != station_name:
-        raise Conflict(f"run {run_id} belongs to station {owner!r}, not {station_name!r}")
+    owner = runs.get_run(session, run_id).station
+    if owner.name != station_name:
+        raise Conflict(f"run {run_id} belongs to station {owner.name!r}, not {station_name!r}")
+    if owner.revoked:
+        raise StationRevoked(f"station {station_name!r} is revoked")
 
 
 def store(session_factory: sessionmaker[Session], station_name: str, message: Reliable) -> bool:
@@ -34,11 +41,8 @@ def store(session_factory: sessionmaker[Session], station_name: str, message: Re
     with session_factory() as session:
         _check_owner(session, station_name, message.run_id)
         if isinstance(message, RunStarted):
-            run = runs.get_run(session, message.run_id)
-            changed = run.header is None
-            # A resend whose ack was lost after the run went on to finish is a duplicate.
-            if changed or run.status not in RUN_FINISHED:
-                runs.mark_started(session, message.run_id, message.header)
+            changed = runs.get_run(session, message.run_id).header is None
+            runs.mark_started(session, message.run_id, message.header)
         elif isinstance(message, StepMessage):
             t_s, table_rate_dps, codes = message.samples.arrays()
             changed = runs.store_step(session, message.run_id, index=message.index,
@@ -46,9 +50,11 @@ def store(session_factory: sessionmaker[Session], station_name: str, message: Re
                                       table_rate_dps=table_rate_dps, codes=codes,
                                       extra=message.extra or None)
         elif isinstance(message, RunFinished):
-            changed = runs.get_run(session, message.run_id).finished_at is None
-            runs.finish_run(session, message.run_id, message.outcome, message.reason or None,
-                            header=message.header)
+            changed = runs.report_finished(session, message.run_id, station_name=station_name,
+                                           outcome=message.outcome,
+                                           reason=message.reason or None,
+                                           steps_total=message.steps_total,
+                                           header=message.header)
         else:
             raise TypeError(f"{message.type!r} is not a stored message")
         session.commit()

@@ -4,6 +4,11 @@ Status moves queued -> running -> completed | aborted | error, and a finished ru
 finished (the first outcome wins; a repeat of the same outcome is a no-op). Steps are stored
 once per (run, index): a re-sent step with the same content is acknowledged again, a different
 payload for a stored index is refused.
+
+What a station reports about a run the server has already closed (aborted here while the
+station was offline, say) is still taken: its header and steps are stored, the server's
+outcome is kept, and the disagreement goes into the run's reason and the audit log
+(`report_finished`, "station-report" events), so every report can be acknowledged.
 """
 from __future__ import annotations
 
@@ -74,10 +79,12 @@ def list_runs(session: Session, *, status: str | None, station_name: str | None,
 
 
 def mark_started(session: Session, run_id: int, header: dict[str, Any]) -> Run:
-    """The agent began the run: keep its run.json header (software version, packet counts)."""
+    """The agent began the run: keep its run.json header (software version, packet counts).
+
+    A run the server closed before this report keeps its status, and its first header."""
     run = get_run(session, run_id)
-    if run.status in RUN_FINISHED:
-        raise Conflict(f"run {run_id} is already {run.status}; it cannot start again")
+    if run.status in RUN_FINISHED and run.header is not None:
+        return run
     channels = header.get("channels") if isinstance(header, dict) else None
     if not isinstance(channels, list) or not all(
             isinstance(c, dict) and {"name", "kind", "unit"} <= c.keys() for c in channels):
@@ -115,8 +122,10 @@ def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps:
             raise Conflict(f"run {run_id} step {index} is already stored with different "
                            "samples; a step is stored once and never replaced")
         return False
-    if run.status == "completed":
-        raise Conflict(f"run {run_id} is completed and analysed; it takes no new steps")
+    if run.status == "completed":  # kept, but version 1 of the calibrations was fitted without it
+        audit.record(session, run.station.name, "station-report", f"run:{run_id}",
+                     {"step": index, "note": "arrived after the run was completed and analysed; "
+                                             "the calibrations stored so far do not use it"})
     step = Step(run_id=run_id, index=index, commanded_rate_dps=float(commanded_rate_dps),
                 n_samples=len(data.t_s), summary=samples_codec.summarise(names or [], data),
                 extra=extra, content_sha256=digest)
@@ -128,16 +137,26 @@ def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps:
     return True
 
 
+# Packet counts go into Integer columns: anything else in a header is not a count we keep.
+_COUNT_MAX = 2**31 - 1
+
+
+def _count(value: Any) -> int | None:
+    valid = isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= _COUNT_MAX
+    return value if valid else None
+
+
 def _packet_counts(header: dict | None) -> tuple[int | None, int | None]:
     # The capture's final run.json holds {"packets": {"accepted": n, "rejected": {reason: n}}}
     # (agent/capture.py, written at teardown).
-    counts = (header or {}).get("packets") or {}
+    counts = (header or {}).get("packets")
+    if not isinstance(counts, dict):
+        return None, None
     rejected = counts.get("rejected")
     if isinstance(rejected, dict):
-        rejected = sum(int(v) for v in rejected.values())
-    accepted = counts.get("accepted")
-    return (int(accepted) if accepted is not None else None,
-            int(rejected) if rejected is not None else None)
+        parts = [_count(v) for v in rejected.values()]
+        rejected = None if None in parts else sum(parts)
+    return _count(counts.get("accepted")), _count(rejected)
 
 
 def finish_run(session: Session, run_id: int, outcome: str, reason: str | None,
@@ -157,6 +176,36 @@ def finish_run(session: Session, run_id: int, outcome: str, reason: str | None,
     if outcome == "completed":
         calibrations.analyse_finished_run(session, run)
     return run
+
+
+def report_finished(session: Session, run_id: int, *, station_name: str, outcome: str,
+                    reason: str | None, steps_total: int, header: dict | None) -> bool:
+    """The station's run_finished; True if it changed anything (False for a resend).
+
+    An open run is finished with it. A run the server already closed keeps its outcome; what
+    is new is stored (the station's final header and packet counts, unless the run is
+    completed and analysed on them) and a different outcome is recorded, once, in the reason
+    and as a "station-report" audit event."""
+    run = get_run(session, run_id)
+    if run.finished_at is None:
+        finish_run(session, run_id, outcome, reason, header=header)
+        return True
+    changed = False
+    if header is not None and header != run.header and run.status != "completed":
+        run.header = header
+        run.packets_accepted, run.packets_rejected = _packet_counts(header)
+        changed = True
+    if outcome != run.status:
+        note = (f"{run.status} on the server before the station reported; the station "
+                f"reported {outcome} with {steps_total} steps"
+                + (f" ({reason})" if reason else ""))
+        if note not in (run.reason or ""):
+            run.reason = f"{run.reason}; {note}" if run.reason else note
+            audit.record(session, station_name, "station-report", f"run:{run_id}",
+                         {"server_outcome": run.status, "station_outcome": outcome,
+                          "station_reason": reason, "steps_total": steps_total})
+            changed = True
+    return changed
 
 
 def load_run_data(session: Session, run_id: int) -> RunData:

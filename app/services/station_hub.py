@@ -7,7 +7,9 @@ something already stored is acknowledged again without storing it twice. A refus
 gets an `error` naming it and no ack; a storage failure closes the connection (1011) so the
 agent reconnects with backoff and resends.
 
-`start_run` / `abort_run` send commands to a station (StationOffline, StationBusy).
+`start_run` / `abort_run` send commands to a station (StationOffline, StationBusy);
+`drop_station` ends a revoked station's connection (4001 "station revoked"), and a station
+revoked elsewhere (another process) is dropped at its next stored message.
 `subscribe` is the live feed for pages: the latest snapshot at once, then per-step deltas and
 throttled status, and a distinct `final` event when a run ends.
 """
@@ -37,6 +39,7 @@ HELLO_TIMEOUT_S = 10.0
 LIVE_STATUS_INTERVAL_S = 0.15   # one station framework's figure: smooth, and cheap to render
 RECENT_RUNS_KEPT = 256          # finished runs whose final event a late subscriber still gets
 SUBSCRIBER_BACKLOG_MAX = 10_000  # a subscriber this far behind is ended with "overflow"
+REVOKED_REASON = "station revoked"
 
 
 class StationOffline(Exception):
@@ -54,10 +57,12 @@ class _Connection:
     send_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
     active_run_id: int | None = None
     status: dict[str, Any] | None = None
+    closed: bool = False  # by the server (drop_station): later sends have no one to reach
 
     async def send(self, message) -> None:
         async with self.send_lock:
-            await self.websocket.send_text(message.to_json())
+            if not self.closed:
+                await self.websocket.send_text(message.to_json())
 
 
 @dataclass
@@ -155,6 +160,17 @@ class StationHub:
         except (WebSocketDisconnect, RuntimeError, OSError) as exc:
             raise StationOffline(f"station {station_name!r} went offline: {exc}") from None
 
+    async def drop_station(self, station_name: str, reason: str = REVOKED_REASON) -> None:
+        """End the station's connection, if any, with 4001 (fatal: the agent exits)."""
+        connection = self._connections.pop(station_name, None)
+        if connection is None:
+            return
+        async with connection.send_lock:  # no frame of another task lands after the close
+            connection.closed = True
+            await self._refuse(connection.websocket, CLOSE_BAD_TOKEN, reason)
+        self._publish_online(station_name, False)
+        log.info("station %s dropped: %s", station_name, reason)
+
     # -- one agent connection --------------------------------------------------------------
 
     async def serve_agent(self, websocket: WebSocket) -> None:
@@ -174,9 +190,7 @@ class StationHub:
         finally:
             if self._connections.get(connection.station) is connection:
                 del self._connections[connection.station]
-                self._publish(("station", connection.station),
-                              {"type": "station", "station": connection.station,
-                               "online": False})
+                self._publish_online(connection.station, False)
 
     async def _refuse(self, websocket: WebSocket, code: int, reason: str) -> None:
         try:
@@ -227,8 +241,7 @@ class StationHub:
         await connection.send(Welcome(station=station))
         if hello.active_run_id is not None:
             self._run_live(hello.active_run_id, station)
-        self._publish(("station", station), {"type": "station", "station": station,
-                                             "online": True})
+        self._publish_online(station, True)
         log.info("station %s online (%d unacknowledged runs held)", station, len(hello.pending))
         return connection
 
@@ -260,6 +273,9 @@ class StationHub:
             await connection.send(ServerError(
                 message=f"run {message.run_id} {message.type} {subject}: refused: {exc.message}"))
             return True
+        except ingest.StationRevoked:
+            await self.drop_station(connection.station)
+            return False
         except Exception as exc:  # a storage failure: the agent keeps it and resends
             log.exception("storing run %s %s %s from station %s failed", message.run_id,
                           message.type, subject, connection.station)
@@ -310,6 +326,10 @@ class StationHub:
                 connection.active_run_id = None
         self._publish(("station", connection.station), event)
         self._publish(("run", message.run_id), event)
+
+    def _publish_online(self, station: str, online: bool) -> None:
+        self._publish(("station", station), {"type": "station", "station": station,
+                                             "online": online})
 
     def _publish(self, topic: tuple[str, Any], event: dict[str, Any]) -> None:
         for subscription in self._subscribers.get(topic, ()):
