@@ -1,9 +1,11 @@
 """`wimucal demo`: the server on embedded SQLite plus one simulated station, one URL printed.
 
 Starts the server (uvicorn, in this process) on DATA_DIR/wimucal.db, provisions the station
-`demo-station` with a fresh token and a `demo` admin account with a fresh password, then runs
-`wimucal simulate` and `wimucal agent` for the station as child processes. Ctrl-C stops the
-agent (its run is aborted, the table stopped), the simulator, then the server.
+`demo-station` with a fresh token, and the `demo` admin account and `demo-export` API token
+with fresh secrets (app/services/demo_credentials.py), then runs `wimucal simulate` and
+`wimucal agent` for the station as child processes, and prints the URL, the login and the
+token. Ctrl-C (or SIGTERM) stops the agent (its run is aborted, the table stopped), the
+simulator, then the server.
 """
 from __future__ import annotations
 
@@ -20,11 +22,11 @@ from pathlib import Path
 import uvicorn
 
 from app.main import create_app
-from app.services import users
+from app.serve_cli import GRACEFUL_SHUTDOWN_S
+from app.services.demo_credentials import provision_demo_credentials
 from app.settings import Settings
 
 STATION = "demo-station"
-DEMO_USER = "demo"
 # The quick profile takes ~15 s of table time: at 4x it finishes in a few seconds of wall time.
 DEFAULT_TIME_SCALE = 4.0
 
@@ -64,26 +66,32 @@ def _stop(process: subprocess.Popen) -> None:
             process.wait()
 
 
+def _stop_on_sigterm(_signum, _frame) -> None:
+    # uvicorn handles SIGTERM itself, then raises it again once the server is down; without a
+    # handler of ours that would kill this process before it stops its children.
+    raise SystemExit(0)
+
+
 def run(args: argparse.Namespace) -> int:
     data_dir = args.data_dir or Path(tempfile.mkdtemp(prefix="wimucal-demo-"))
     (data_dir / "sim").mkdir(parents=True, exist_ok=True)
-    token = secrets.token_urlsafe(32)
-    password = secrets.token_urlsafe(12)
-    settings = Settings(data_dir=data_dir, port=args.port, station_tokens={STATION: token})
+    station_token = secrets.token_urlsafe(32)
+    settings = Settings(data_dir=data_dir, port=args.port, station_tokens={STATION: station_token})
     app = create_app(settings)
     with app.state.session_factory() as session:
-        user = users.find_user(session, DEMO_USER)
-        if user is None:
-            users.create_user(session, DEMO_USER, "admin", password)
-        else:
-            users.update_user(session, DEMO_USER, password=password)
+        username, password, api_token = provision_demo_credentials(session)
         session.commit()
     url = f"http://127.0.0.1:{args.port}"
-    children = _children(data_dir, url, token, args.time_scale)
-    print(f"wimucal demo: open {url}  (log in as {DEMO_USER!r}, password {password!r}; "
-          f"station {STATION!r}; data in {data_dir}; Ctrl-C stops)", flush=True)
+    children = _children(data_dir, url, station_token, args.time_scale)
+    print(f"wimucal demo: open {url}\n"
+          f"  login:     {username} / {password}  (admin)\n"
+          f"  API token: {api_token}  (read-only; e.g. curl -H 'Authorization: Bearer "
+          f"{api_token}' {url}/api/v1/export/calibrations)\n"
+          f"  station {STATION!r}; data in {data_dir}; Ctrl-C stops", flush=True)
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
     try:
-        uvicorn.run(app, host="127.0.0.1", port=args.port, log_level="warning")
+        uvicorn.run(app, host="127.0.0.1", port=args.port, log_level="warning",
+                    timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
     finally:
         for child in children:
             _stop(child)
