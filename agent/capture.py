@@ -7,22 +7,26 @@ controller's step-end. Time is the WIMU's own (sequence number / sample rate, un
 never wall time: the simulator's time scale makes wall time meaningless, and the WIMU's clock
 is the one the samples were taken by.
 
-Samples reach us in bursts (USB frames, the simulator's chunks), so "now" in WIMU time is not
-the newest sample seen: `_DeviceClock.now_s()` extrapolates the freshest burst at the rate
-the WIMU clock has been running against the wall clock. The trailing `settle_s` is dropped
-because the step-end reaches us late (a 50-character status line takes 50 ms at 9600 baud)
-and the next ramp starts right after it. A step is written once samples up to its window's
-end have arrived.
+The controller's events are placed in WIMU time by the times the controller itself reports,
+mapped through the least delayed status line (agent.capture_timing), not by when their lines
+arrived: on a busy host a step-end can arrive a good fraction of a second late, and the next
+ramp starts at the step-end, not at its arrival. Samples are kept in a record and each
+window is cut from it by WIMU time once its end is known and its samples have arrived.
 
 The azimuth validation records every sample, no settle filter, one step per move-and-pause
-segment, so the integral of the rate through all segments is the angle travelled.
+segment, so the integral of the rate through all segments is the angle travelled. Its
+segments are cut in the middle of each pause, where the table is at rest whatever the
+timing, and they tile the record: no sample is lost or counted twice.
+
+Samples of another unit id than the first one seen (a second WIMU in range of the base
+station) are not part of the run: they are counted as rejected, "other_unit". A base
+station that sends none of the unit's samples for `sample_timeout_s` ends the run.
 
 Whatever ends the run, the table is commanded to stop and every closed step stays on disk.
 The capture opens and closes no port: its caller owns the devices.
 """
 from __future__ import annotations
 
-import collections
 import importlib.metadata
 import math
 import queue
@@ -36,6 +40,7 @@ from typing import Callable
 
 import numpy as np
 
+from agent.capture_timing import DeviceClock, ProgramClock, SampleRecord
 from agent.devices.interfaces import (CHANNELS, BaseStationReader, DeviceError, DeviceUnplugged,
                                       PacketCounts, TableStatus, TestState, TurntableController,
                                       WimuSample)
@@ -43,25 +48,13 @@ from agent.orientation import Mount
 from agent.profiles import RADIUS_VARIABLE, Profile, check_radius, get_profile
 from agent.rundir import RunDirWriter
 
-_SEQUENCE_MODULO = 65536
 # How long the capture waits for an event: bounds how late abort() and silence are seen.
 _POLL_S = 0.05
 # How long one device read waits: bounds how long stopping a pump takes at the run's end.
 _PUMP_POLL_S = 0.01
 # After the program's DONE, how long (wall) the last step may wait for its samples to arrive.
 _FINAL_SAMPLES_WAIT_S = 1.0
-# Bursts the device clock remembers (about a second of the simulator's chunks): the oldest
-# and newest give the clock's rate against the wall clock, the least delayed one "now".
-# Recent ones only, so a backlog read at the start is soon forgotten.
-_RECENT_BURSTS = 64
-# Shorter wall spans measure burst jitter rather than the clock's rate: no extrapolation.
-_MIN_RATE_SPAN_WALL_S = 0.05
-# Before the program starts, samples the port buffered while nobody read are discarded: a
-# backlog comes in reads of many samples, the live stream in reads of a few. The minimum
-# covers a device that sends its own backlog a little later (the simulator's next chunk).
-_LIVE_SAMPLES_PER_READ = 8
-_STALE_DRAIN_MIN_S = 0.05
-_STALE_DRAIN_MAX_S = 1.0
+OTHER_UNIT = "other_unit"
 
 
 @dataclass(frozen=True)
@@ -129,47 +122,6 @@ def validate_request(request: CaptureRequest) -> tuple[Profile, Mount]:
     return profile, mount
 
 
-class _DeviceClock:
-    """WIMU time from its 16-bit packet counter (unwrapped), and an estimate of WIMU "now"."""
-
-    def __init__(self, sample_rate_hz: float) -> None:
-        self.sample_rate_hz = sample_rate_hz
-        self.first_sequence: int | None = None
-        self.latest_s = 0.0
-        self._last_raw = 0
-        self._unwrapped = 0
-        self._recent: collections.deque[tuple[float, float]] = collections.deque(
-            maxlen=_RECENT_BURSTS)
-
-    def seconds(self, sequences: np.ndarray, wall_s: float) -> np.ndarray:
-        """Seconds since the run's first sample for one burst of sequences, arrived at wall_s."""
-        if self.first_sequence is None:
-            self.first_sequence = self._last_raw = int(sequences[0])
-        steps = np.diff(np.concatenate(([self._last_raw], sequences))) % _SEQUENCE_MODULO
-        unwrapped = self._unwrapped + np.cumsum(steps)
-        self._last_raw, self._unwrapped = int(sequences[-1]), int(unwrapped[-1])
-        t_s = unwrapped / self.sample_rate_hz
-        self.latest_s = float(t_s[-1])
-        self._recent.append((wall_s, self.latest_s))
-        return t_s
-
-    def now_s(self, wall_s: float) -> float:
-        """WIMU time at wall_s: every recent burst advanced at the clock's rate; the latest.
-
-        A burst can only arrive after its samples were taken, so each one advanced to wall_s
-        is a lower bound on the WIMU's time then; the largest is the best.
-        """
-        if not self._recent:
-            return 0.0
-        oldest_wall_s, oldest_device_s = self._recent[0]
-        last_wall_s, last_device_s = self._recent[-1]
-        if last_wall_s - oldest_wall_s < _MIN_RATE_SPAN_WALL_S:
-            return self.latest_s
-        rate = (last_device_s - oldest_device_s) / (last_wall_s - oldest_wall_s)
-        return max(device_s + rate * (wall_s - burst_wall_s)
-                   for burst_wall_s, device_s in self._recent)
-
-
 class _Pump(threading.Thread):
     """Reads one device on its own thread and stamps what arrives with the wall time.
 
@@ -199,35 +151,29 @@ class _Pump(threading.Thread):
         self._stopping.set()
 
 
-class _StepWindow:
-    """One step's samples: those with keep_from_s <= t < keep_until_s in WIMU time."""
+@dataclass
+class _Step:
+    """One step as the controller's status lines describe it, in program time."""
 
-    def __init__(self, index: int, commanded_rate_dps: float, keep_from_s: float | None) -> None:
-        self.index = index
-        self.commanded_rate_dps = commanded_rate_dps
-        self.keep_from_s = keep_from_s            # None until the ramp is over
-        self.keep_until_s = math.inf              # set at the step's end
-        self.last_running_s = -math.inf           # WIMU time of its latest RUN status
-        self._t_s: list[np.ndarray] = []
-        self._rate_dps: list[np.ndarray] = []
-        self._codes: list[np.ndarray] = []
+    index: int
+    commanded_rate_dps: float
+    started_s: float                      # its first status line
+    settled_s: float | None = None        # its first line not accelerating (rate steps)
+    last_moving_s: float = 0.0            # its last line with the table moving (azimuth)
+    last_running_s: float = 0.0           # its latest RUN line
 
-    def take(self, t_s: np.ndarray, rate_dps: float, codes: np.ndarray) -> None:
-        if self.keep_from_s is None:
-            return
-        keep = (t_s >= self.keep_from_s) & (t_s < self.keep_until_s)
-        if keep.any():
-            self._t_s.append(t_s[keep])
-            self._rate_dps.append(np.full(int(keep.sum()), rate_dps))
-            self._codes.append(codes[keep])
+    def __post_init__(self) -> None:
+        self.last_moving_s = self.last_running_s = self.started_s
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if not self._t_s:
-            return np.empty(0), np.empty(0), np.empty((0, len(CHANNELS)), dtype=np.int32)
-        t_s = np.concatenate(self._t_s)
-        keep = t_s < self.keep_until_s  # samples taken before the end was known
-        return (t_s[keep], np.concatenate(self._rate_dps)[keep],
-                np.concatenate(self._codes)[keep])
+
+@dataclass
+class _Window:
+    """An ended step's window in WIMU time: from_s <= t < until_s."""
+
+    index: int
+    commanded_rate_dps: float
+    from_s: float
+    until_s: float
 
 
 class Capture:
@@ -237,16 +183,21 @@ class Capture:
                  request: CaptureRequest, run_dir: Path, sample_rate_hz: float = 200.0,
                  on_status: Callable[[dict], None] | None = None,
                  on_step: Callable[[CapturedStep], None] | None = None,
-                 status_interval_s: float = 0.15, status_timeout_s: float = 2.0) -> None:
-        """`status_timeout_s` (wall): a controller silent this long ends the run as an error.
+                 status_interval_s: float = 0.15, status_timeout_s: float = 2.0,
+                 sample_timeout_s: float = 2.0) -> None:
+        """`status_timeout_s` (wall): a controller silent this long ends the run as an error;
+        `sample_timeout_s` (wall): so does a base station that sends none of the unit's
+        samples this long.
 
         The caller opens both devices (turntable.open()) and closes them after run().
         """
         self.profile, self.mount = validate_request(request)
         if not sample_rate_hz > 0:
             raise ValueError(f"sample_rate_hz must be > 0, got {sample_rate_hz!r}")
-        if not status_timeout_s > 0:
-            raise ValueError(f"status_timeout_s must be > 0 seconds, got {status_timeout_s!r}")
+        for name, value in (("status_timeout_s", status_timeout_s),
+                            ("sample_timeout_s", sample_timeout_s)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0 seconds, got {value!r}")
         self.turntable = turntable
         self.base_station = base_station
         self.request = request
@@ -256,6 +207,7 @@ class Capture:
         self.on_step = on_step
         self.status_interval_s = status_interval_s
         self.status_timeout_s = status_timeout_s
+        self.sample_timeout_s = sample_timeout_s
         self.run_id = request.run_id or uuid.uuid4().hex
         self.planned_steps = self.profile.steps(request.radius_m)
         self._continuous = self.profile.stimulus == "azimuth"
@@ -277,12 +229,17 @@ class Capture:
         self._discard_stale_samples()
         counts = self.base_station.counts
         self._counts_at_start = PacketCounts(counts.accepted, dict(counts.rejected))
-        self._clock = _DeviceClock(self.sample_rate_hz)
+        self._clock = DeviceClock(self.sample_rate_hz)
+        self._program_clock = ProgramClock()
+        self._record = SampleRecord()
         self._status: TableStatus | None = None
-        self._open: _StepWindow | None = None
-        self._closing: list[_StepWindow] = []
+        self._open: _Step | None = None
+        self._closing: list[_Window] = []
+        # Azimuth segments tile WIMU time: each one starts where the one before it ended.
+        self._segment_from_s = -math.inf
         self._steps_written = 0
         self._unit_id: int | None = None
+        self._other_unit_samples = 0
         self._last_report_wall_s = -math.inf
         self._writer = RunDirWriter(self.run_dir, self._header())
         self._events: queue.SimpleQueue = queue.SimpleQueue()
@@ -314,12 +271,9 @@ class Capture:
         return CaptureResult(outcome, reason, self._steps_written, self.run_dir, counts)
 
     def _discard_stale_samples(self) -> None:
-        started_s = time.monotonic()
+        # What the port buffered while nobody read was sampled before the run.
         try:
-            while time.monotonic() - started_s < _STALE_DRAIN_MAX_S:
-                live = len(self.base_station.read_samples(0.0)) <= _LIVE_SAMPLES_PER_READ
-                if live and time.monotonic() - started_s >= _STALE_DRAIN_MIN_S:
-                    return
+            self.base_station.discard_input()
         except DeviceError:
             pass  # the sample pump meets it again and ends the run with its reason
 
@@ -355,9 +309,7 @@ class Capture:
     def _start_program(self) -> None:
         try:
             if self.profile.needs_radius:
-                # The MicroLYNX sets a user variable with `NAME = value`; the controller
-                # interface has no call for it yet.
-                self.turntable.command(f"{RADIUS_VARIABLE} = {self.request.radius_m:.6g}")
+                self.turntable.set_variable(RADIUS_VARIABLE, self.request.radius_m)
             self.turntable.start_program(self.profile.program)
         except DeviceUnplugged as exc:
             raise _RunEnded("error", f"turntable unplugged: {exc}") from exc
@@ -365,7 +317,7 @@ class Capture:
             raise _RunEnded("error", f"turntable controller: {exc}") from exc
 
     def _follow_program(self) -> tuple[str, str | None]:
-        last_status_wall_s = time.monotonic()
+        last_status_wall_s = self._last_samples_wall_s = time.monotonic()
         while True:
             if self._aborted.is_set():
                 raise _RunEnded("aborted", self._abort_reason)
@@ -379,8 +331,11 @@ class Capture:
                     return "completed", None
             elif source is not None:
                 self._on_event(source, wall_s, item)
-            if time.monotonic() - last_status_wall_s > self.status_timeout_s:
+            now_wall_s = time.monotonic()
+            if now_wall_s - last_status_wall_s > self.status_timeout_s:
                 raise _RunEnded("error", self._silence_reason())
+            if now_wall_s - self._last_samples_wall_s > self.sample_timeout_s:
+                raise _RunEnded("error", self._no_samples_reason())
             self._write_ready_steps()
             self._report()
 
@@ -391,7 +346,9 @@ class Capture:
         if isinstance(item, DeviceError):
             raise _RunEnded("error", f"{source}: {item}")
         if source == "turntable":
-            return self._on_table_status(item, self._clock.now_s(wall_s))
+            device_now_s = self._clock.now_s(wall_s) if self._clock.running else None
+            return self._on_table_status(
+                item, self._program_clock.date(item.program_time_s, device_now_s))
         self._on_samples(wall_s, item)
         return False
 
@@ -406,18 +363,27 @@ class Capture:
         return (f"turntable controller silent: no status line for {self.status_timeout_s:g} s "
                 f"(expected one per status period while a program runs)")
 
+    def _no_samples_reason(self) -> str:
+        whose = "" if self._unit_id is None else f" of unit {self._unit_id}"
+        return (f"base station sent no samples{whose} for {self.sample_timeout_s:g} s "
+                f"(expected {self.sample_rate_hz:g} per second; check that the WIMU is on "
+                f"and in range)")
+
     def _on_samples(self, wall_s: float, samples: list[WimuSample]) -> None:
         if self._unit_id is None:
             self._unit_id = samples[0].unit_id
-        t_s = self._clock.seconds(np.array([s.sequence for s in samples]), wall_s)
-        codes = np.stack([s.codes for s in samples]).astype(np.int32)
-        rate_dps = self._status.rate_dps if self._status else 0.0
-        for step in (*self._closing, *([self._open] if self._open else [])):
-            step.take(t_s, rate_dps, codes)
+        ours = [s for s in samples if s.unit_id == self._unit_id]
+        self._other_unit_samples += len(samples) - len(ours)
+        if not ours:
+            return
+        self._last_samples_wall_s = wall_s
+        t_s = self._clock.seconds(np.array([s.sequence for s in ours]), wall_s)
+        self._record.add_samples(t_s, np.stack([s.codes for s in ours]).astype(np.int32))
 
-    def _on_table_status(self, status: TableStatus, device_now_s: float) -> bool:
-        """Apply one status line, seen at WIMU time device_now_s; True when the program is done."""
+    def _on_table_status(self, status: TableStatus, program_s: float) -> bool:
+        """Apply one status line, of program time program_s; True when the program is done."""
         self._status = status
+        self._record.add_status(program_s, status.rate_dps)
         if status.estop or status.state is TestState.ESTOP:
             raise _RunEnded("aborted", "e-stop pressed")
         if status.state is TestState.ABORT:
@@ -434,30 +400,32 @@ class Capture:
                 self._end_step(step.last_running_s)
                 step = None
             if step is None:
-                step = self._open = self._new_step(status, device_now_s)
+                step = self._open = _Step(status.step_index, status.commanded_rate_dps,
+                                          program_s)
             step.commanded_rate_dps = status.commanded_rate_dps
-            step.last_running_s = device_now_s
-            if step.keep_from_s is None and not status.accelerating:
-                step.keep_from_s = device_now_s + self.request.settle_s
+            step.last_running_s = program_s
+            if status.accelerating or status.rate_dps != 0.0:
+                step.last_moving_s = program_s
+            if step.settled_s is None and not status.accelerating:
+                step.settled_s = program_s
         elif status.state is TestState.STEP_END and self._open is not None:
-            self._end_step(device_now_s)
+            self._end_step(program_s)
         return False
 
-    def _new_step(self, status: TableStatus, device_now_s: float) -> _StepWindow:
-        # Azimuth: the first segment starts with the run (later ones open at the step-end
-        # before them); a rate step opens once its ramp is over.
-        keep_from_s = -math.inf if self._continuous else None
-        return _StepWindow(status.step_index, status.commanded_rate_dps, keep_from_s)
-
-    def _end_step(self, device_end_s: float) -> None:
+    def _end_step(self, ended_s: float) -> None:
+        """Close the open step, which ended at program time ended_s, into a WIMU window."""
         step, self._open = self._open, None
-        trailing_guard_s = 0.0 if self._continuous else self.request.settle_s
-        step.keep_until_s = device_end_s - trailing_guard_s
-        self._closing.append(step)
-        if self._continuous and step.index + 1 < len(self.planned_steps):
-            # Segments tile WIMU time: the next one takes every sample from here on, even
-            # those that arrive before the controller's status line for it.
-            self._open = _StepWindow(step.index + 1, 0.0, step.keep_until_s)
+        device_s = self._program_clock.device_s
+        if self._continuous:
+            # Mid-pause: the table is at rest there, whichever way the timing errs.
+            until_s = device_s((step.last_moving_s + ended_s) / 2.0)
+            from_s, self._segment_from_s = self._segment_from_s, until_s
+        else:
+            settle_s = self.request.settle_s
+            from_s = (math.inf if step.settled_s is None
+                      else device_s(step.settled_s) + settle_s)
+            until_s = device_s(ended_s) - settle_s
+        self._closing.append(_Window(step.index, step.commanded_rate_dps, from_s, until_s))
 
     def _finish_closing_steps(self) -> None:
         """After DONE: let the samples of the last step arrive, then write it."""
@@ -473,29 +441,33 @@ class Capture:
 
     def _write_ready_steps(self, every: bool = False) -> None:
         """Write each ended step whose samples have all arrived (or all of them: `every`)."""
-        while self._closing and (every or self._clock.latest_s >= self._closing[0].keep_until_s):
+        while self._closing and (every or self._clock.latest_s >= self._closing[0].until_s):
             self._write_step(self._closing.pop(0))
 
-    def _write_step(self, step: _StepWindow) -> None:
-        t_s, rate_dps, codes = step.arrays()
+    def _write_step(self, window: _Window) -> None:
+        t_s, rate_dps, codes = self._record.cut(window.from_s, window.until_s,
+                                                self._program_clock)
         extra: dict = {"samples": len(t_s)}
-        if self._continuous and 0 <= step.index < len(self.planned_steps):
-            extra["stop_angle_deg"] = self.planned_steps[step.index].stop_angle_deg
-        path = self._writer.write_step(step.index, step.commanded_rate_dps, t_s, rate_dps,
+        if self._continuous and 0 <= window.index < len(self.planned_steps):
+            extra["stop_angle_deg"] = self.planned_steps[window.index].stop_angle_deg
+        path = self._writer.write_step(window.index, window.commanded_rate_dps, t_s, rate_dps,
                                        codes, **extra)
         self._steps_written += 1
         if self.on_step is not None:
-            self.on_step(CapturedStep(step.index, step.commanded_rate_dps, t_s, rate_dps, codes,
-                                      path))
+            self.on_step(CapturedStep(window.index, window.commanded_rate_dps, t_s, rate_dps,
+                                      codes, path))
 
     # -- reporting -------------------------------------------------------------------------
 
     def _run_counts(self) -> PacketCounts:
+        """This run's packets: the reader's counts since the start, less the other units'."""
         now, start = self.base_station.counts, self._counts_at_start
         rejected = {reason: count - start.rejected.get(reason, 0)
                     for reason, count in now.rejected.items()
                     if count - start.rejected.get(reason, 0)}
-        return PacketCounts(now.accepted - start.accepted, rejected)
+        if self._other_unit_samples:
+            rejected[OTHER_UNIT] = self._other_unit_samples
+        return PacketCounts(now.accepted - start.accepted - self._other_unit_samples, rejected)
 
     def _report(self, final: dict | None = None) -> None:
         if self.on_status is None:

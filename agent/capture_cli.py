@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the WIMU's sample rate (default 200)")
     parser.add_argument("--status-timeout", metavar="S", type=float, default=2.0,
                         help="a controller silent this many seconds ends the run (default 2)")
+    parser.add_argument("--sample-timeout", metavar="S", type=float, default=2.0,
+                        help="a base station that sends no samples of the unit this many "
+                             "seconds ends the run (default 2)")
 
 
 class _Progress:
@@ -107,7 +110,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             capture = Capture(turntable, base_station, request, args.out,
                               sample_rate_hz=args.sample_rate, on_status=progress.on_status,
-                              on_step=progress.on_step, status_timeout_s=args.status_timeout)
+                              on_step=progress.on_step, status_timeout_s=args.status_timeout,
+                              sample_timeout_s=args.sample_timeout)
         except ValueError as exc:
             return _fail(str(exc))
         for signum in (signal.SIGINT, signal.SIGTERM):

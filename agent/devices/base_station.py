@@ -45,6 +45,7 @@ class TinyOsBaseStation:
         self.am_type = am_type
         self.protocol = protocol
         self.counts = PacketCounts()
+        self._mtu_bytes = mtu_bytes
         self._deframer = tinyos.Deframer(mtu_bytes=mtu_bytes, drops=self.counts.rejected)
         self._last_sequence: dict[int, int] = {}
         try:
@@ -64,6 +65,16 @@ class TinyOsBaseStation:
             samples = self.decode(self._read_available())
             if samples or time.monotonic() >= deadline_s:
                 return samples
+
+    def discard_input(self) -> None:
+        """Flush the port's input and start over: resync on the next flag, and forget the
+        last sequence numbers, so the gap to the live stream is not counted as lost."""
+        try:
+            self._port.reset_input_buffer()
+        except (serial.SerialException, OSError) as exc:
+            raise DeviceUnplugged(f"base station port {self.url!r} went away: {exc}") from exc
+        self._deframer = tinyos.Deframer(mtu_bytes=self._mtu_bytes, drops=self.counts.rejected)
+        self._last_sequence.clear()
 
     def _read_available(self) -> bytes:
         try:

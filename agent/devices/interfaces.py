@@ -33,6 +33,10 @@ class TableStatus:
     estop: bool            # emergency-stop input pressed
     state: TestState
     commanded_rate_dps: float  # the rate this step commands
+    # The controller's own clock when it printed the line (seconds since the program
+    # started), or None from a controller that does not report it. Lines reach us late by
+    # however long the serial line and the host took; this time does not.
+    program_time_s: float | None = None
 
 
 class TurntableController(Protocol):
@@ -46,6 +50,9 @@ class TurntableController(Protocol):
 
     def read_status(self, timeout_s: float) -> TableStatus | None:
         """Next status line of the running program, or None if none came within timeout_s."""
+
+    def set_variable(self, name: str, value: float) -> None:
+        """Set a controller variable a stored program reads (e.g. the mounting radius)."""
 
     def stop(self) -> None:
         """Stop motion and any running program now (ESC, then SSTP 1). Never raises."""
@@ -98,6 +105,9 @@ class BaseStationReader(Protocol):
 
     def read_samples(self, timeout_s: float) -> list[WimuSample]:
         """Every sample decoded from what arrived within timeout_s (possibly none)."""
+
+    def discard_input(self) -> None:
+        """Drop whatever the port buffered before now (a backlog nobody read)."""
 
     def close(self) -> None:
         """Release the port. Never raises."""

@@ -26,6 +26,7 @@ log = logging.getLogger(__name__)
 BAUD_RATE = 9600
 ESC = b"\x1b"
 LABEL_PATTERN = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,7}")  # program labels: 1-8 characters
+VARIABLE_PATTERN = LABEL_PATTERN  # user variables are named like labels (VAR)
 _READ_SLICE_S = 0.05  # a blocking read never hides a deadline by more than this
 
 ERROR_GROUPS = {
@@ -53,18 +54,23 @@ def error_meaning(code: int) -> str:
 
 
 def parse_status(line: str) -> tuple[TableStatus, float] | None:
-    """`ST rate accel step estop state cmd_rate pos` -> (status, position_deg); None if malformed."""
+    """`ST rate accel step estop state cmd_rate pos [time]` -> (status, position_deg); None if
+    malformed. Programs written before the time field print 8 fields: their time is None."""
     fields = line.split()
-    if len(fields) != 8 or fields[0] != "ST" or fields[2] not in "01" or fields[4] not in "01":
+    if (len(fields) not in (8, 9) or fields[0] != "ST" or fields[2] not in "01"
+            or fields[4] not in "01"):
         return None
     try:
         rate_dps, step, cmd_dps, pos_deg = (
             float(fields[1]), int(fields[3]), float(fields[6]), float(fields[7])
         )
+        program_time_s = float(fields[8]) if len(fields) == 9 else None
         state = TestState(fields[5])
     except ValueError:
         return None
     if step < 0 or not all(math.isfinite(v) for v in (rate_dps, cmd_dps, pos_deg)):
+        return None
+    if program_time_s is not None and not (math.isfinite(program_time_s) and program_time_s >= 0):
         return None
     status = TableStatus(
         rate_dps=rate_dps,
@@ -73,6 +79,7 @@ def parse_status(line: str) -> tuple[TableStatus, float] | None:
         estop=fields[4] == "1",
         state=state,
         commanded_rate_dps=cmd_dps,
+        program_time_s=program_time_s,
     )
     return status, pos_deg
 
@@ -117,6 +124,14 @@ class MicroLynx:
                 self._absorb(token[1])
         status, self.position_deg = self._statuses.popleft()
         return status
+
+    def set_variable(self, name: str, value: float) -> None:
+        """`NAME = value`: a user variable (VAR) or a setting such as ACCL."""
+        if not VARIABLE_PATTERN.fullmatch(name):
+            raise DeviceError(f"expected a variable name of 1-8 letters/digits, got {name!r}")
+        if not math.isfinite(value):
+            raise DeviceError(f"expected a finite value for {name}, got {value!r}")
+        self.command(f"{name} = {value:.10g}")
 
     def stop(self) -> None:
         if self._port is None:

@@ -2,10 +2,13 @@
 
 A thread wakes every `chunk_wall_s` of wall time and emits every sample due on the shared
 SimClock (sample k at t = k / sample_rate_hz, sequence number k mod 65536), so a high time
-scale yields big chunks rather than a thread that cannot keep up. Faults on demand:
-dropped packets, corrupted bytes, out-of-range codes (which the reader's range check must
-reject), glitch samples (in range but wild: only the calibration's screening can catch
-them) and unplug (the pty closes).
+scale yields big chunks rather than a thread that cannot keep up. However late the thread
+wakes (a starved machine), it generates every sample that fell due meanwhile: a real WIMU
+never pauses, and a sample the simulator never made would be a loss no fault caused. Faults
+on demand: dropped packets, corrupted bytes, out-of-range codes (which the reader's range
+check must reject), glitch samples (in range but wild: only the calibration's screening can
+catch them), a second unit in range of the base station, silence (the base station sends
+nothing, its clock runs on) and unplug (the pty closes).
 """
 from __future__ import annotations
 
@@ -22,9 +25,8 @@ from agent.sim.pty import PtyDevice
 from agent.sim.wimu import SensorModel, UnitTruth, kinematics
 
 _N_CHANNELS = len(wimu_packet.CODE_MIN)
-# More samples than a quarter second of wall time in one chunk means nobody drained the pty
-# or the machine stalled; like a base station with a full USB buffer, drop the oldest.
-_MAX_BACKLOG_WALL_S = 0.25
+# The second unit's packet counter runs this far ahead of ours: two units powered up apart.
+_OTHER_UNIT_SEQUENCE_OFFSET = 20000
 
 
 @dataclass(frozen=True)
@@ -41,7 +43,8 @@ class SimBaseStation:
     """Streams a simulated unit's packets to `pty` (the agent opens `pty.path`).
 
     `fault_counts` says what the simulator did: sent, dropped, corrupted, out_of_range,
-    glitched, and skipped (samples never generated because the thread fell behind).
+    glitched, silenced (samples generated while silent, never sent) and other_unit (packets
+    sent by the second unit).
     """
 
     def __init__(self, pty: PtyDevice, clock: SimClock, motion, truth: UnitTruth, mount: Mount,
@@ -65,8 +68,13 @@ class SimBaseStation:
         self._drop_rng, self._corrupt_rng, self._range_rng, self._glitch_rng = (
             np.random.default_rng(s) for s in streams)
         self.faults = Faults()
+        # Switches: silent = the base station sends nothing (a hung USB bridge, a dead radio
+        # link); other_unit_id = a second WIMU, at rest beside the table, also heard.
+        self.silent = False
+        self.other_unit_id: int | None = None
         self.fault_counts = dict.fromkeys(
-            ("sent", "dropped", "corrupted", "out_of_range", "glitched", "skipped"), 0)
+            ("sent", "dropped", "corrupted", "out_of_range", "glitched", "silenced",
+             "other_unit"), 0)
         self._next_index: int | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -112,16 +120,18 @@ class SimBaseStation:
         """Generate, fault and frame every sample due on the clock; the bytes to write."""
         last_due = math.floor(self.clock.now_s() * self.sample_rate_hz)
         first = self._next_index
-        max_samples = max(1, math.ceil(self.sample_rate_hz * self.clock.time_scale
-                                       * _MAX_BACKLOG_WALL_S))
-        if last_due - first + 1 > max_samples:
-            self.fault_counts["skipped"] += last_due - max_samples + 1 - first
-            first = last_due - max_samples + 1
         if last_due < first:
             return b""
         self._next_index = last_due + 1
         index = np.arange(first, last_due + 1)
-        return self._frames(index, self._codes(index / self.sample_rate_hz))
+        codes = self._codes(index / self.sample_rate_hz)
+        if self.silent:
+            self.fault_counts["silenced"] += index.size
+            return b""
+        frames = self._frames(index, codes)
+        if self.other_unit_id is not None:
+            frames += self._other_unit_frames(index)
+        return frames
 
     def _codes(self, t_s: np.ndarray) -> np.ndarray:
         angle_deg, rate_dps, accel_dps2 = self.motion.states(t_s)
@@ -148,17 +158,32 @@ class SimBaseStation:
         codes[rows, cols] = wimu_packet.CODE_MAX[cols] + 1
         self.fault_counts["out_of_range"] += rows.size
 
+    def _other_unit_frames(self, index: np.ndarray) -> bytes:
+        """The second unit's packets for the same instants: noiseless, level and still."""
+        still = np.zeros(index.size)
+        omega, force, field = kinematics(self.mount, 0.0, 0.0, still, still, still)
+        codes = self.model.expected_codes(omega, force, field,
+                                          self.truth.temperature_degC(index / self.sample_rate_hz))
+        frames = self._encode(self.other_unit_id, index + _OTHER_UNIT_SEQUENCE_OFFSET,
+                              np.rint(codes).astype(np.int32))
+        self.fault_counts["other_unit"] += len(frames)
+        return b"".join(frames)
+
+    def _encode(self, unit_id: int, index: np.ndarray, codes: np.ndarray) -> list[bytes]:
+        """One TinyOS frame per sample of `unit_id`."""
+        payloads = wimu_packet.encode_payloads(unit_id, index & 0xFFFF, codes)
+        size = wimu_packet.PAYLOAD_BYTES
+        return [tinyos.encode_frame(tinyos.build_packet(payloads[i * size:(i + 1) * size],
+                                                        self.am_type, src=unit_id))
+                for i in range(index.shape[0])]
+
     def _frames(self, index: np.ndarray, codes: np.ndarray) -> bytes:
         n = index.shape[0]
         dropped = self._drop_rng.random(n) < self.faults.drop_p
         corrupt = self._corrupt_rng.random((n, 3))
-        payloads = wimu_packet.encode_payloads(self.truth.unit_id, index & 0xFFFF, codes)
-        size = wimu_packet.PAYLOAD_BYTES
         frames = []
-        for i in np.flatnonzero(~dropped):
-            body = tinyos.build_packet(payloads[i * size:(i + 1) * size], self.am_type,
-                                       src=self.truth.unit_id)
-            frame = tinyos.encode_frame(body)
+        for i, frame in zip(np.flatnonzero(~dropped),
+                            self._encode(self.truth.unit_id, index[~dropped], codes[~dropped])):
             if corrupt[i, 0] < self.faults.corrupt_p:
                 frame = _corrupt_byte(frame, corrupt[i, 1], corrupt[i, 2])
                 self.fault_counts["corrupted"] += 1

@@ -167,15 +167,16 @@ class ProgramBuilder:
 
 def format_status(
     rate: float, accelerating: bool, step: int, estop: bool, state: TestState,
-    commanded_rate: float, position: float,
+    commanded_rate: float, position: float, program_time_s: float,
 ) -> str:
-    """One status line: `ST rate accel step estop state cmd_rate pos` (docs/turntable-status.md)."""
+    """One status line: `ST rate accel step estop state cmd_rate pos time`
+    (docs/turntable-status.md)."""
     def number(value: float) -> str:
         return f"{round(value, 3) + 0.0:.3f}"  # + 0.0 turns a rounded -0.0 into 0.0
 
     return (
         f"ST {number(rate)} {int(accelerating)} {step} {int(estop)} {state.value} "
-        f"{number(commanded_rate)} {number(position)}"
+        f"{number(commanded_rate)} {number(position)} {number(program_time_s)}"
     )
 
 
@@ -211,6 +212,7 @@ class ProgramRunner:
         self._stopping = False
         self._accel_reported = False
         self._next_status_s = 0.0
+        self._started_s = clock.now_s()  # the program clock's zero: EXEC
 
     def poll(self, now_s: float) -> float:
         """Advance to now_s, printing what happened; return when it next needs a poll."""
@@ -290,5 +292,6 @@ class ProgramRunner:
                 state=state,
                 commanded_rate=self._commanded,
                 position=(motion_state.angle_deg + self._pos_offset_deg) / self._deg_per_unit,
+                program_time_s=now_s - self._started_s,
             )
         )

@@ -28,7 +28,7 @@ from agent.sim.turntable import SimTurntable
 from agent.sim.wimu import UnitTruth
 
 CONTROL_HELP = ("commands: estop on|off; stall; unplug turntable|base_station; garble on|off|P; "
-                "silence on|off; faults [drop=P] [corrupt=P] [out_of_range=P] [glitch=P]; "
+                "silence on|off; base_station silence on|off; base_station other_unit ID|off; faults [drop=P] [corrupt=P] [out_of_range=P] [glitch=P]; "
                 "mount ORIENTATION [radius=M]; status; help")
 _FAULT_KEYS = {"drop": "drop_p", "corrupt": "corrupt_p", "out_of_range": "out_of_range_p",
                "glitch": "glitch_p"}
@@ -128,6 +128,17 @@ class SimulatedStation:
         """The controller stops answering and printing (a hung or powered-off NSC-1S)."""
         self.turntable.silent = bool(silent)
 
+    def silence_base_station(self, silent: bool = True) -> None:
+        """The base station sends nothing (its WIMU keeps sampling: the counter runs on)."""
+        self.base_station.silent = bool(silent)
+
+    def set_other_unit(self, unit_id: int | None) -> None:
+        """A second WIMU in range of the base station (at rest), or none."""
+        if unit_id is not None and not (0 <= unit_id <= 0xFFFF and unit_id != self.truth.unit_id):
+            raise ValueError(f"other unit id {unit_id!r}: expected 0..65535, not the unit's "
+                             f"own {self.truth.unit_id}")
+        self.base_station.other_unit_id = unit_id
+
     def set_packet_faults(self, *, drop_p: float | None = None, corrupt_p: float | None = None,
                           out_of_range_p: float | None = None,
                           glitch_p: float | None = None) -> None:
@@ -158,6 +169,8 @@ class SimulatedStation:
             "estop": self.turntable.estop_pressed,
             "garble": self.turntable.garble,
             "silent": self.turntable.silent,
+            "base_station_silent": self.base_station.silent,
+            "other_unit_id": self.base_station.other_unit_id,
             "unplugged": {"turntable": self._turntable_pty.closed,
                           "base_station": self._base_station_pty.closed},
             "orientation": str(self.base_station.mount),
@@ -197,6 +210,11 @@ class SimulatedStation:
                                   else _number(args[0], "garble fraction"))
         elif command == "silence" and len(args) == 1:
             self.silence_turntable(_on_off(args[0], command))
+        elif command == "base_station" and len(args) == 2 and args[0] == "silence":
+            self.silence_base_station(_on_off(args[1], "base_station silence"))
+        elif command == "base_station" and len(args) == 2 and args[0] == "other_unit":
+            self.set_other_unit(None if args[1] == "off"
+                                else int(_number(args[1], "other unit id")))
         elif command == "faults" and args:
             self.set_packet_faults(**self._keywords(args, _FAULT_KEYS, "faults"))
         elif command == "mount" and args:

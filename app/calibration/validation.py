@@ -27,7 +27,8 @@ def spike_mask(codes: np.ndarray) -> np.ndarray:
     left, right = codes[1:-1] - codes[:-2], codes[1:-1] - codes[2:]
     bend = (left + right) / 2  # distance from the neighbours' midpoint
     scale = max(1.4826 * np.median(np.abs(bend - np.median(bend))), MIN_SCALE_LSB)
-    mask[1:-1] = (np.abs(bend) > SPIKE_MADS * scale) & (np.sign(left) == np.sign(right))
+    mask[1:-1] = (np.abs(bend) > SPIKE_MADS * scale) & (np.sign(left) == np.sign(right)) & (
+        np.minimum(np.abs(left), np.abs(right)) > np.abs(bend) / 2)  # not a spike's neighbour
     return mask
 
 

@@ -225,7 +225,8 @@ def test_fault_probabilities_are_checked(rig):
 def test_high_time_scale_streams_in_chunks_without_loss(rig):
     r = rig(time_scale=100.0)
     samples = r.run(6000)
-    assert r.reader.counts.rejected.get("lost", 0) == r.sim.fault_counts["skipped"]
+    # However late the simulator's thread wakes, it generates every sample due: none lost.
+    assert r.reader.counts.rejected.get("lost", 0) == 0
     assert r.reader.counts.accepted == len(samples) >= 6000
 
 

@@ -30,12 +30,12 @@ TABLE_II = [(2211.265489, 1.740461), (2378.852656, 3.702272), (2192.587658, 3.80
 # Table III, datasheet column, at the 180, 360 and final 0 degree stops (its steps 2, 4, 6)
 TABLE_III_DATASHEET_DEG = [(89, 174, 7), (689, 1581, 1894), (154, 259, -196), (-31, -165, -821),
                            (-104, -264, -918), (-119, -169, -477)]
-# Scheduling delays of a loaded machine (a few ms of wall time) grow with the time scale into
-# simulated seconds. At 10x on a busy machine the azimuth angle was seen off by 0.4 to 18
-# degrees without a single glitch or lost sample (a simulator/capture timing effect under
-# load, reported), and rate-run offsets by 3 standard errors; at 4x alone neither was seen.
-RATE_TIME_SCALE = 5.0
-AZIMUTH_TIME_SCALE = 3.0
+# x10 on a loaded 2-core machine: the capture places the controller's events in WIMU time by
+# the controller's own reported times (agent/capture_timing.py), not by when its status lines
+# arrive, so scheduling delays no longer move a window (they once put the azimuth 0.4-18
+# degrees off and rate-run offsets 3 standard errors off at x10 under load).
+RATE_TIME_SCALE = 10.0
+AZIMUTH_TIME_SCALE = 10.0
 SAMPLE_RATE_HZ = 200.0
 GLITCH_P = 0.002
 PARALLEL_UNITS = 2
@@ -125,4 +125,7 @@ def test_azimuth_validation_calibrated_within_a_degree_datasheet_as_wrong_as_the
     if test == 1:  # offset within 1 lsb, sensitivity half: about half the angle, little drift
         assert errors[0] > 80 and errors[1] > 170 and errors[2] < 10 and paper[2] < 10
     else:
-        assert min(errors) > 20 and min(paper) > 20
+        # Test 3 at its 180 degree stop is the smallest: its drift nearly cancels its scale
+        # error, 19.8 degrees at the program's exact timing (arrival-timed windows read it
+        # later, and so a little larger).
+        assert min(errors) > 15 and min(paper) > 20

@@ -1,0 +1,172 @@
+"""Time for the step capture: the WIMU's clock, the controller's clock mapped onto it, and
+the record of samples that step windows are cut from.
+
+The lab has two unsynchronised serial streams: WIMU samples, each stamped by the WIMU's
+packet counter, and controller status lines, each stamped by the controller's program clock
+(docs/turntable-status.md). Neither knows the other's clock, and both reach the host late by
+however long the line, the USB stack and a busy host took. A step's window is therefore
+decided in WIMU time from the controller's *reported* times, never from when a line happened
+to arrive:
+
+- `DeviceClock` turns sequence numbers into WIMU seconds and estimates WIMU "now" at a wall
+  time from the freshest bursts (each burst is a lower bound: it was taken before it came).
+- `ProgramClock` maps the controller's program time onto WIMU time by one offset. Each line
+  gives `WIMU now at arrival - its program time`, which is the true offset plus that line's
+  delay; the smallest over recent lines is the least delayed one. A late STEPEND then no
+  longer lets the next ramp into a step: its own time says when the step ended.
+- `SampleRecord` keeps the run's samples (and the reported rates) until a window is cut from
+  them, by WIMU time alone, so membership does not depend on which stream came first.
+"""
+from __future__ import annotations
+
+import collections
+
+import numpy as np
+
+from agent.devices.interfaces import CHANNELS
+
+_SEQUENCE_MODULO = 65536
+# Bursts the device clock remembers (about a second of the simulator's chunks): the oldest
+# and newest give the clock's rate against the wall clock.
+_RECENT_BURSTS = 64
+# Shorter wall spans measure burst jitter rather than the clock's rate: no extrapolation.
+_MIN_RATE_SPAN_WALL_S = 0.05
+# Passes of the rate estimate's search for the least delayed bursts; the second rarely moves.
+_RATE_REFINEMENTS = 2
+# "Now" is extrapolated only from bursts this recent: an error in the rate grows with the
+# span it is extrapolated over, and the freshest bursts are the tightest bounds anyway.
+_MAX_EXTRAPOLATION_WALL_S = 0.1
+# Status lines whose offsets the program clock takes the least of (10 s of a 0.1 s status
+# period): enough that one came promptly, recent enough to follow a slow clock drift.
+_RECENT_STATUS_LINES = 100
+
+
+class DeviceClock:
+    """WIMU time from its 16-bit packet counter (unwrapped), and an estimate of WIMU "now"."""
+
+    def __init__(self, sample_rate_hz: float) -> None:
+        self.sample_rate_hz = sample_rate_hz
+        self.first_sequence: int | None = None
+        self.latest_s = 0.0
+        self._last_raw = 0
+        self._unwrapped = 0
+        self._recent: collections.deque[tuple[float, float]] = collections.deque(
+            maxlen=_RECENT_BURSTS)
+
+    def seconds(self, sequences: np.ndarray, wall_s: float) -> np.ndarray:
+        """Seconds since the run's first sample for one burst of sequences, arrived at wall_s."""
+        if self.first_sequence is None:
+            self.first_sequence = self._last_raw = int(sequences[0])
+        steps = np.diff(np.concatenate(([self._last_raw], sequences))) % _SEQUENCE_MODULO
+        unwrapped = self._unwrapped + np.cumsum(steps)
+        self._last_raw, self._unwrapped = int(sequences[-1]), int(unwrapped[-1])
+        t_s = unwrapped / self.sample_rate_hz
+        self.latest_s = float(t_s[-1])
+        self._recent.append((wall_s, self.latest_s))
+        return t_s
+
+    @property
+    def running(self) -> bool:
+        """True once the bursts span enough wall time to tell the clock's rate."""
+        return len(self._recent) >= 4 and (
+            self._recent[-1][0] - self._recent[0][0] >= _MIN_RATE_SPAN_WALL_S)
+
+    def now_s(self, wall_s: float) -> float:
+        """WIMU time at wall_s: the recent bursts advanced at the clock's rate; the latest.
+
+        A burst can only arrive after its samples were taken, so each one advanced to wall_s
+        is a lower bound on the WIMU's time then; the largest is the best.
+        """
+        if not self.running:
+            return self.latest_s
+        rate = self._rate()
+        last_wall_s = self._recent[-1][0]
+        return max(device_s + rate * (wall_s - burst_wall_s)
+                   for burst_wall_s, device_s in self._recent
+                   if burst_wall_s >= last_wall_s - _MAX_EXTRAPOLATION_WALL_S)
+
+    def _rate(self) -> float:
+        """WIMU seconds per wall second, between the least delayed burst of each half.
+
+        The first and last bursts would do on a quiet host, but one late burst (a backlog
+        the device sent after the port was flushed, a starved reader) at either end skews
+        that slope. Against a line of the right slope, a late burst lies low: the least
+        delayed burst of each half is the highest one, found again with the better slope.
+        """
+        bursts = list(self._recent)
+        older, newer = bursts[:len(bursts) // 2], bursts[len(bursts) // 2:]
+        (w0, d0), (w1, d1) = older[0], newer[-1]
+        rate = (d1 - d0) / (w1 - w0)
+        for _ in range(_RATE_REFINEMENTS):
+            (w0, d0) = max(older, key=lambda burst: burst[1] - rate * burst[0])
+            (w1, d1) = max(newer, key=lambda burst: burst[1] - rate * burst[0])
+            if w1 - w0 < _MIN_RATE_SPAN_WALL_S / 2:
+                break  # too close to measure a slope: keep the last one
+            rate = (d1 - d0) / (w1 - w0)
+        return rate
+
+
+class ProgramClock:
+    """The controller's program time (seconds since EXEC) mapped onto WIMU time.
+
+    A controller that reports no time is followed by arrival: its lines are dated by the
+    WIMU's "now" when they came, and the offset stays 0.
+    """
+
+    def __init__(self) -> None:
+        self._offsets_s: collections.deque[float] = collections.deque(
+            maxlen=_RECENT_STATUS_LINES)
+
+    def date(self, program_time_s: float | None, device_now_s: float | None) -> float:
+        """The program time of a line that arrived at WIMU time device_now_s (None: unknown)."""
+        if program_time_s is None:
+            return device_now_s if device_now_s is not None else 0.0
+        if device_now_s is not None:
+            self._offsets_s.append(device_now_s - program_time_s)
+        return program_time_s
+
+    def device_s(self, program_time_s: float) -> float:
+        """WIMU time of a program time, by the least delayed line seen recently."""
+        return program_time_s + (min(self._offsets_s) if self._offsets_s else 0.0)
+
+
+class SampleRecord:
+    """The run's samples not yet filed, and the rates the controller reported meanwhile."""
+
+    def __init__(self) -> None:
+        self._t_s: list[np.ndarray] = []
+        self._codes: list[np.ndarray] = []
+        self._status_program_s: list[float] = []
+        self._status_rate_dps: list[float] = []
+
+    def add_samples(self, t_s: np.ndarray, codes: np.ndarray) -> None:
+        self._t_s.append(t_s)
+        self._codes.append(codes)
+
+    def add_status(self, program_time_s: float, rate_dps: float) -> None:
+        self._status_program_s.append(program_time_s)
+        self._status_rate_dps.append(rate_dps)
+
+    def cut(self, from_s: float, until_s: float, clock: ProgramClock
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t_s, table_rate_dps, codes) of the samples with from_s <= t < until_s; every
+        sample before until_s is then forgotten (windows come in WIMU-time order).
+
+        Each sample's table rate is the one the controller reported last before it, both
+        in WIMU time (0 before the first report: the table was at rest before the program).
+        """
+        if not self._t_s:
+            return np.empty(0), np.empty(0), np.empty((0, len(CHANNELS)), dtype=np.int32)
+        t_s, codes = np.concatenate(self._t_s), np.concatenate(self._codes)
+        keep = (t_s >= from_s) & (t_s < until_s)
+        later = t_s >= until_s
+        self._t_s, self._codes = [t_s[later]], [codes[later]]
+        status_s = np.array([clock.device_s(p) for p in self._status_program_s])
+        rates_dps = np.array([0.0, *self._status_rate_dps])
+        t_kept = t_s[keep]
+        table_rate_dps = rates_dps[np.searchsorted(status_s, t_kept, side="right")]
+        # Keep the last report before the cut: it is the rate of the samples right after it.
+        first_kept = max(int(np.searchsorted(status_s, until_s, side="right")) - 1, 0)
+        del self._status_program_s[:first_kept], self._status_rate_dps[:first_kept]
+        return t_kept, table_rate_dps, codes[keep]
+
