@@ -246,6 +246,46 @@ def test_silent_controller_is_an_error(bench, tmp_path):
     # A silent controller hears nothing either, so its stop cannot be checked here.
 
 
+def test_base_station_falling_silent_mid_run_is_an_error(bench, tmp_path):
+    capture = bench.capture(tmp_path / "run", sample_timeout_s=0.5)
+    result = run_until_step(capture, 1, lambda: bench.station.silence_base_station(True))
+    assert result.outcome == "error"
+    assert result.reason.startswith(
+        f"base station sent no samples of unit {bench.station.truth.unit_id} for 0.5 s")
+    header = read_run_dir(tmp_path / "run").header
+    assert (header["outcome"], header["reason"]) == ("error", result.reason)
+    assert len(header["steps"]) == result.steps >= 2
+    assert bench.table_comes_to_rest()
+
+
+def test_base_station_silent_from_the_start_is_an_error(bench, tmp_path):
+    bench.station.silence_base_station(True)
+    result = bench.capture(tmp_path / "run", sample_timeout_s=0.5).run()
+    assert (result.outcome, result.reason) == (
+        "error", "base station sent no samples for 0.5 s (expected 200 per second; check "
+                 "that the WIMU is on and in range)")
+    assert read_run_dir(tmp_path / "run").header["unit_id"] is None
+    assert bench.table_comes_to_rest()
+
+
+def test_a_second_unit_in_range_is_rejected_not_mixed_in(bench, tmp_path):
+    other_unit_id = (bench.station.truth.unit_id + 1) % 65536
+    bench.station.set_other_unit(other_unit_id)
+    result = bench.capture(tmp_path / "run").run()
+    assert result.outcome == "completed", result.reason
+    run = read_run_dir(tmp_path / "run")
+    assert run.header["unit_id"] == bench.station.truth.unit_id
+    rejected = run.header["packets"]["rejected"]
+    assert rejected["other_unit"] > 0 and set(rejected) == {"other_unit"}
+    # The second unit lies still: none of its zero-rate codes sit in the -300 deg/s step.
+    column = run.channel_index("gyro_z_440")
+    still_lsb = bench.station.truth.channels["gyro_z_440"].offset_lsb
+    fast = next(step for step in run.steps if step.index == 1)
+    assert np.abs(fast.codes[:, column] - still_lsb).min() > 500
+    # Its samples are not ours either: every step's WIMU time advances one sample at a time.
+    assert all(np.allclose(np.diff(step.t_s), 1 / SAMPLE_RATE_HZ) for step in run.steps)
+
+
 # -- the other stimuli -----------------------------------------------------------------------
 
 def test_acctst_sets_the_radius_before_it_starts(tmp_path):

@@ -104,6 +104,9 @@ def test_error_meanings_fall_back_to_the_thousands_group():
         "ST 1.0 1 -1 0 RUN 1.0 0.0",            # negative step
         "ST 1.0 1 0 0 WALK 1.0 0.0",            # unknown state
         "ST nan 1 0 0 RUN 1.0 0.0",             # not finite
+        "ST 1.0 1 0 0 RUN 1.0 0.0 -0.5",        # program time before the program
+        "ST 1.0 1 0 0 RUN 1.0 0.0 inf",         # program time not finite
+        "ST 1.0 1 0 0 RUN 1.0 0.0 1.0 2.0",     # too many fields
         "XX 1.0 1 0 0 RUN 1.0 0.0",
     ],
 )
@@ -118,6 +121,28 @@ def test_parse_status_reads_every_field():
     )
     assert status.state is State.STEP_END and status.commanded_rate_dps == -100.0
     assert pos_deg == -1007.74
+    assert status.program_time_s is None  # a program written before the time field
+    status, _ = parse_status("ST -99.970 1 3 0 STEPEND -100.000 -1007.740 12.345")
+    assert status.program_time_s == 12.345
+
+
+def test_status_lines_carry_the_program_clock(driver, clock):
+    driver.upload_program("tick", [(0.0, 0.3), (50.0, 0.3)])
+    started_s = clock.now_s()
+    driver.start_program("tick")
+    statuses = run_to_end(driver)
+    times_s = [s.program_time_s for s in statuses]
+    assert times_s == sorted(times_s) and 0.0 <= times_s[0] <= clock.now_s() - started_s
+    assert times_s[-1] <= clock.now_s() - started_s
+
+
+def test_set_variable_writes_a_user_variable(driver):
+    driver.set_variable("RADIUS", 0.0725)
+    assert float(driver.print_value("RADIUS")) == pytest.approx(0.0725)
+    with pytest.raises(DeviceError, match="variable name of 1-8"):
+        driver.set_variable("RADIUS = 1; SSTP", 1.0)
+    with pytest.raises(DeviceError, match="finite value"):
+        driver.set_variable("RADIUS", math.nan)
 
 
 def test_upload_program_and_run_it(driver):
