@@ -3,7 +3,7 @@
 On both SQLite and PostgreSQL: a run started through the REST API completes; its steps and
 calibrations are stored; the aligned gyro's calibration matches the simulator's truth within
 its uncertainty; once QA approves it the export returns it, and a second pull with the
-returned cursor returns nothing new. And the link: the server killed and restarted mid-run,
+returned cursor returns nothing new; the capture's packet counts are on the run. And the link: the server killed and restarted mid-run,
 and the run still completes with every step stored once.
 """
 from __future__ import annotations
@@ -56,6 +56,8 @@ def test_a_run_started_through_the_api_is_stored_calibrated_and_exported(server,
                          f"run {run_id} to finish ({agent.log})")
         assert (run["status"], run["reason"]) == ("completed", None), run
         assert [s["index"] for s in run["steps"]] == list(range(QUICK_STEPS))
+        # The capture's packet counts (run.json "packets") reach the run's record.
+        assert run["packets_accepted"] > 0 and run["packets_rejected"] is not None, run
         calibration = _aligned_gyro(run)
         expected = _truth_sensitivity(truth, calibration["channel"])
         assert abs(calibration["sensitivity"] - expected) <= \
