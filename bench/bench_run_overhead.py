@@ -1,13 +1,15 @@
 """A run's wall time against the sum of its commanded ramp, settle and dwell times.
 
-Goal (issue 2): overhead under 1 %. A SimulatedStation runs each profile at each time scale;
+Goal (issue 2): overhead under 1 %. The realistic case is the paper's own 5-minute test,
+gyrtst2p, at x10; the short quick profile shows the fixed per-run cost. A SimulatedStation
+runs each profile at each time scale;
 the capture (real drivers, real ptys) is timed from Capture.run() entry to return, so the
 overhead includes discarding the port's backlog, EXEC, following every status line, writing
 every step file, waiting for the last samples and stopping the table. The commanded time is
 computed from the profile's step table and the controller's own ACCL, DECL and SETTLE (read
 with PRINT), divided by the time scale.
 
-Run: .venv/bin/python -m bench run_overhead [--profiles quick gyrfine] [--time-scales 10 50]
+Run: .venv/bin/python -m bench run_overhead [--profiles quick gyrfine gyrtst2p] [--time-scales 10 50]
      [--repeats 3]  → table on stdout, JSON in bench/results/run_overhead.json
 """
 from __future__ import annotations
@@ -80,7 +82,7 @@ def one_run(profile_name: str, time_scale: float) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--profiles", nargs="+", default=["quick", "gyrfine"])
+    parser.add_argument("--profiles", nargs="+", default=["quick", "gyrfine", "gyrtst2p"])
     parser.add_argument("--time-scales", nargs="+", type=float, default=[10.0, 50.0])
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
