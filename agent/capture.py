@@ -168,11 +168,13 @@ class _Step:
 
 @dataclass
 class _Window:
-    """An ended step's window in WIMU time: from_s <= t < until_s."""
+    """An ended step's window in program time; mapped onto WIMU time when it is cut, by
+    then with the best mapping the status lines have given. `from_s` None: the segment
+    starts where the one before it was cut (azimuth)."""
 
     index: int
     commanded_rate_dps: float
-    from_s: float
+    from_s: float | None
     until_s: float
 
 
@@ -235,7 +237,7 @@ class Capture:
         self._status: TableStatus | None = None
         self._open: _Step | None = None
         self._closing: list[_Window] = []
-        # Azimuth segments tile WIMU time: each one starts where the one before it ended.
+        # Azimuth segments tile WIMU time: each one starts where the one before it was cut.
         self._segment_from_s = -math.inf
         self._steps_written = 0
         self._unit_id: int | None = None
@@ -413,19 +415,24 @@ class Capture:
         return False
 
     def _end_step(self, ended_s: float) -> None:
-        """Close the open step, which ended at program time ended_s, into a WIMU window."""
+        """Close the open step, which ended at program time ended_s."""
         step, self._open = self._open, None
-        device_s = self._program_clock.device_s
         if self._continuous:
             # Mid-pause: the table is at rest there, whichever way the timing errs.
-            until_s = device_s((step.last_moving_s + ended_s) / 2.0)
-            from_s, self._segment_from_s = self._segment_from_s, until_s
+            from_s, until_s = None, (step.last_moving_s + ended_s) / 2.0
         else:
-            settle_s = self.request.settle_s
-            from_s = (math.inf if step.settled_s is None
-                      else device_s(step.settled_s) + settle_s)
-            until_s = device_s(ended_s) - settle_s
+            from_s, until_s = step.settled_s, ended_s
+            if from_s is None:
+                from_s = until_s = ended_s  # it never stopped accelerating: no samples
         self._closing.append(_Window(step.index, step.commanded_rate_dps, from_s, until_s))
+
+    def _device_bounds(self, window: _Window) -> tuple[float, float]:
+        """The window in WIMU time: from_s <= t < until_s."""
+        device_s = self._program_clock.device_s
+        if window.from_s is None:
+            return self._segment_from_s, device_s(window.until_s)
+        settle_s = self.request.settle_s
+        return device_s(window.from_s) + settle_s, device_s(window.until_s) - settle_s
 
     def _finish_closing_steps(self) -> None:
         """After DONE: let the samples of the last step arrive, then write it."""
@@ -441,12 +448,16 @@ class Capture:
 
     def _write_ready_steps(self, every: bool = False) -> None:
         """Write each ended step whose samples have all arrived (or all of them: `every`)."""
-        while self._closing and (every or self._clock.latest_s >= self._closing[0].until_s):
+        while self._closing and (every or (
+                self._program_clock.ready
+                and self._clock.latest_s >= self._device_bounds(self._closing[0])[1])):
             self._write_step(self._closing.pop(0))
 
     def _write_step(self, window: _Window) -> None:
-        t_s, rate_dps, codes = self._record.cut(window.from_s, window.until_s,
-                                                self._program_clock)
+        from_s, until_s = self._device_bounds(window)
+        if self._continuous:
+            self._segment_from_s = until_s  # segments tile WIMU time as they are cut
+        t_s, rate_dps, codes = self._record.cut(from_s, until_s, self._program_clock)
         extra: dict = {"samples": len(t_s)}
         if self._continuous and 0 <= window.index < len(self.planned_steps):
             extra["stop_angle_deg"] = self.planned_steps[window.index].stop_angle_deg

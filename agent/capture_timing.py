@@ -29,8 +29,10 @@ _SEQUENCE_MODULO = 65536
 # Bursts the device clock remembers (about a second of the simulator's chunks): the oldest
 # and newest give the clock's rate against the wall clock.
 _RECENT_BURSTS = 64
-# Shorter wall spans measure burst jitter rather than the clock's rate: no extrapolation.
-_MIN_RATE_SPAN_WALL_S = 0.05
+# Shorter wall spans (or fewer bursts) measure burst jitter, or the backlog that came right
+# after the port was flushed, rather than the clock's rate: no "now" is dated from them.
+_MIN_RATE_SPAN_WALL_S = 0.2
+_MIN_RATE_BURSTS = 8
 # Passes of the rate estimate's search for the least delayed bursts; the second rarely moves.
 _RATE_REFINEMENTS = 2
 # "Now" is extrapolated only from bursts this recent: an error in the rate grows with the
@@ -68,7 +70,7 @@ class DeviceClock:
     @property
     def running(self) -> bool:
         """True once the bursts span enough wall time to tell the clock's rate."""
-        return len(self._recent) >= 4 and (
+        return len(self._recent) >= _MIN_RATE_BURSTS and (
             self._recent[-1][0] - self._recent[0][0] >= _MIN_RATE_SPAN_WALL_S)
 
     def now_s(self, wall_s: float) -> float:
@@ -100,7 +102,7 @@ class DeviceClock:
         for _ in range(_RATE_REFINEMENTS):
             (w0, d0) = max(older, key=lambda burst: burst[1] - rate * burst[0])
             (w1, d1) = max(newer, key=lambda burst: burst[1] - rate * burst[0])
-            if w1 - w0 < _MIN_RATE_SPAN_WALL_S / 2:
+            if w1 - w0 < _MIN_RATE_SPAN_WALL_S / 4:
                 break  # too close to measure a slope: keep the last one
             rate = (d1 - d0) / (w1 - w0)
         return rate
@@ -116,10 +118,17 @@ class ProgramClock:
     def __init__(self) -> None:
         self._offsets_s: collections.deque[float] = collections.deque(
             maxlen=_RECENT_STATUS_LINES)
+        self._by_arrival = False
+
+    @property
+    def ready(self) -> bool:
+        """True once program times can be mapped onto WIMU time."""
+        return self._by_arrival or bool(self._offsets_s)
 
     def date(self, program_time_s: float | None, device_now_s: float | None) -> float:
         """The program time of a line that arrived at WIMU time device_now_s (None: unknown)."""
         if program_time_s is None:
+            self._by_arrival = True
             return device_now_s if device_now_s is not None else 0.0
         if device_now_s is not None:
             self._offsets_s.append(device_now_s - program_time_s)

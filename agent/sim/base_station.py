@@ -112,7 +112,9 @@ class SimBaseStation:
     def _run(self) -> None:
         while not self._stop.wait(self.chunk_wall_s):
             try:
-                self.pty.write(self._emit_due())
+                # A base station's FIFO drops what the host does not take; it never holds
+                # the radio: waiting here would send the next chunks late, as a backlog.
+                self.pty.write(self._emit_due(), timeout_s=self.chunk_wall_s)
             except (EOFError, OSError):
                 return  # unplugged
 

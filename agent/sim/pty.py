@@ -43,13 +43,14 @@ class PtyDevice:
                 raise EOFError("pty closed") from exc
             raise
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes, timeout_s: float = 1.0) -> None:
+        """Write what the port takes; what it cannot take within timeout_s is dropped."""
         with self._lock:
             if self.closed:
                 raise EOFError("pty unplugged")
             view = memoryview(data)
             while view:
-                _, ready, _ = select.select([], [self._master_fd], [], 1.0)
+                _, ready, _ = select.select([], [self._master_fd], [], timeout_s)
                 if not ready:
                     # Nobody is draining the port: drop, as a UART with a full FIFO would.
                     return

@@ -130,7 +130,8 @@ def test_echo_modes(port):
 
 def test_slew_ramps_and_esc_stops(port, motion, clock):
     send(port, "SLEW 720")
-    assert motion.is_accelerating(clock.now_s())
+    # The ramp is planned (at x200 a loaded machine may be past it by the time we look).
+    assert motion.is_accelerating(motion.arrival_s() - 1e-3)
     assert send(port, "PRINT MVG").split(b"\r\n")[1] == b"TRUE"
     port.write(b"\x1b")
     assert read_until(port, b">") == b"#\r\n>"
@@ -145,7 +146,7 @@ def test_slew_without_ramp_and_sstp(port, motion, clock):
     assert not motion.is_accelerating(clock.now_s())
     assert motion.state_at(clock.now_s() + 1.0).rate_dps == pytest.approx(100.0, abs=0.1)
     send(port, "SSTP")
-    assert motion.is_accelerating(clock.now_s())
+    assert motion.is_accelerating(motion.arrival_s() - 1e-3)
 
 
 def test_mova_movr_and_pos_frame(port, motion, clock):
