@@ -67,7 +67,6 @@ class SyntheticAgent:
             await ws.send(Hello(protocol_version=PROTOCOL_VERSION, token=self.token,
                                 station_name=self.name, software_version="bench").to_json())
             receiver = asyncio.create_task(self._receive(ws))
-            self._ws = ws
             await self.finished.wait()
             receiver.cancel()
 
