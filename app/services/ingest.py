@@ -3,8 +3,8 @@
 Glue between the protocol's messages (agent/protocol.py) and the run services: sync functions
 for a worker thread, each opening its own session. A station may only write to its own runs.
 A `ServiceError` means the message was refused as it stands (resending it will not help);
-`StationRevoked` that the station may no longer write at all; any other exception is a
-storage failure that a later resend may get past.
+`StationRevoked` that the station may no longer write at all; a SQLAlchemyError or OSError
+is a storage failure that a later resend may get past.
 """
 from __future__ import annotations
 

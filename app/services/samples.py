@@ -39,7 +39,8 @@ def validate(t_s, table_rate_dps, codes, n_channels: int | None) -> Samples:
     if not (len(t) == len(rate) == raw.shape[0]):
         raise Invalid(f"step samples: t_s ({len(t)}), table_rate_dps ({len(rate)}) and codes "
                       f"({raw.shape[0]} rows) must have one entry per sample")
-    if n_channels is not None and raw.size and raw.shape[1] != n_channels:
+    # Only rows carry a column count: a step with no accepted samples may arrive as (0, 0).
+    if n_channels is not None and raw.shape[0] and raw.shape[1] != n_channels:
         raise Invalid(f"step codes: {raw.shape[1]} columns; the run header names "
                       f"{n_channels} channels")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(rate))):
@@ -47,7 +48,9 @@ def validate(t_s, table_rate_dps, codes, n_channels: int | None) -> Samples:
     if raw.size and (not np.array_equal(raw, np.rint(raw)) or raw.min() < INT32.min
                      or raw.max() > INT32.max):
         raise Invalid("step codes: expected integer codes within the int32 range")
-    return Samples(t, rate, raw.astype(np.int32).reshape(raw.shape[0], -1))
+    # The declared channel count shapes an empty step (reshape(0, -1) is ambiguous and raises).
+    columns = n_channels if n_channels is not None else raw.shape[1]
+    return Samples(t, rate, raw.astype(np.int32).reshape(raw.shape[0], columns))
 
 
 def content_sha256(commanded_rate_dps: float, samples: Samples) -> str:

@@ -4,8 +4,8 @@
 authenticated with the station token, then every run_started / step / run_finished is stored
 through `ingest` in a worker thread and acknowledged only after its commit. A resend of
 something already stored is acknowledged again without storing it twice. A refused message
-gets an `error` naming it and no ack; a storage failure closes the connection (1011) so the
-agent reconnects with backoff and resends.
+gets an `error` naming it and no ack; a storage failure (the database or its disk) closes the
+connection (1011) so the agent reconnects with backoff and resends.
 
 `start_run` / `abort_run` send commands to a station (StationOffline, StationBusy);
 `drop_station` ends a revoked station's connection (4001 "station revoked"), and a station
@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any, AsyncIterator
 
 import anyio.to_thread
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
@@ -276,12 +277,24 @@ class StationHub:
         except ingest.StationRevoked:
             await self.drop_station(connection.station)
             return False
-        except Exception as exc:  # a storage failure: the agent keeps it and resends
+        except (SQLAlchemyError, OSError) as exc:
+            # The database or its disk failed: a resend may get past it, so the agent keeps the
+            # message, reconnects with backoff and resends.
             log.exception("storing run %s %s %s from station %s failed", message.run_id,
                           message.type, subject, connection.station)
             await self._refuse(connection.websocket, CLOSE_STORAGE_FAILED,
                                f"storage failed ({exc.__class__.__name__}); resend later")
             return False
+        except Exception as exc:  # noqa: BLE001 - a fault of ours with this message
+            # Resending the same message would fail the same way; closing would block every
+            # later message of the station behind it. Refuse it (kept on the lab PC's disk for
+            # a person) and go on with the rest.
+            log.exception("run %s %s %s from station %s could not be handled", message.run_id,
+                          message.type, subject, connection.station)
+            await connection.send(ServerError(
+                message=f"run {message.run_id} {message.type} {subject}: refused: "
+                        f"{exc.__class__.__name__}: {exc}"))
+            return True
         await connection.send(Ack(run_id=message.run_id, index=subject))
         if changed:
             self._on_stored(connection, message)

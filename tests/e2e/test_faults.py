@@ -28,7 +28,7 @@ import pytest
 from agent.profiles import get_profile
 from agent.sim.station import send_control
 from agent.protocol import (PROTOCOL_VERSION, Ack, Hello, RunStarted,
-                            Samples, ServerError, StepMessage, parse_server_message)
+                            Samples, StepMessage, parse_server_message)
 from app.services import profiles, runs, stations
 from tests.app.conftest import quick_header
 from tests.e2e.conftest import (START_TIMEOUT_S, AgentProcess, ServerProcess, SimulatorProcess,
@@ -324,10 +324,6 @@ def test_a_full_disk_refuses_acks_and_everything_lands_once_there_is_room(small_
         server.kill()
 
 
-@pytest.mark.xfail(strict=True, reason="app/services/samples.py validate() raises ValueError "
-                   "reshaping a 0-sample step; the hub treats it as a storage failure and "
-                   "closes 1011, so the agent resends it forever and every later message of "
-                   "the station is stuck behind it")
 def test_a_step_with_no_accepted_samples_is_acked_or_refused_never_a_storage_failure(app,
                                                                                      client):
     # Seen under load: the capture wrote a step with 0 accepted samples (run.json
@@ -347,6 +343,8 @@ def test_a_step_with_no_accepted_samples_is_acked_or_refused_never_a_storage_fai
         assert parse_server_message(ws.receive_text()) == Ack(run_id=run_id, index="started")
         ws.send_text(StepMessage(run_id=run_id, index=0, commanded_rate_dps=0.0,
                                  samples=empty).to_json())
-        answer = parse_server_message(ws.receive_text())
-        assert answer == Ack(run_id=run_id, index=0) or (
-            isinstance(answer, ServerError) and "storage failed" not in answer.message), answer
+        # Stored, as it stands: the engine leaves an empty step out with a reason.
+        assert parse_server_message(ws.receive_text()) == Ack(run_id=run_id, index=0)
+    with app.state.session_factory() as session:
+        step, = runs.get_run(session, run_id).steps
+        assert (step.index, step.n_samples) == (0, 0)
