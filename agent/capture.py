@@ -8,7 +8,7 @@ never wall time: the simulator's time scale makes wall time meaningless, and the
 is the one the samples were taken by.
 
 The controller's events are placed in WIMU time by the times the controller itself reports,
-mapped through the least delayed status line (agent.capture_timing), not by when their lines
+mapped through the promptly arrived status lines (agent.capture_timing), not by when their lines
 arrived: on a busy host a step-end can arrive a good fraction of a second late, and the next
 ramp starts at the step-end, not at its arrival. Samples are kept in a record and each
 window is cut from it by WIMU time once its end is known and its samples have arrived.
@@ -157,13 +157,11 @@ class _Step:
 
     index: int
     commanded_rate_dps: float
-    started_s: float                      # its first status line
+    last_running_s: float                 # its latest RUN line
     settled_s: float | None = None        # its first line not accelerating (rate steps)
-    last_moving_s: float = 0.0            # its last line with the table moving (azimuth)
-    last_running_s: float = 0.0           # its latest RUN line
-
-    def __post_init__(self) -> None:
-        self.last_moving_s = self.last_running_s = self.started_s
+    # Azimuth: its first line at rest since the table last moved. Printed after the table
+    # arrived, however late the controller got round to it, so the pause lies after it.
+    rested_s: float | None = None
 
 
 @dataclass
@@ -407,7 +405,9 @@ class Capture:
             step.commanded_rate_dps = status.commanded_rate_dps
             step.last_running_s = program_s
             if status.accelerating or status.rate_dps != 0.0:
-                step.last_moving_s = program_s
+                step.rested_s = None
+            elif step.rested_s is None:
+                step.rested_s = program_s
             if step.settled_s is None and not status.accelerating:
                 step.settled_s = program_s
         elif status.state is TestState.STEP_END and self._open is not None:
@@ -419,7 +419,8 @@ class Capture:
         step, self._open = self._open, None
         if self._continuous:
             # Mid-pause: the table is at rest there, whichever way the timing errs.
-            from_s, until_s = None, (step.last_moving_s + ended_s) / 2.0
+            rested_s = ended_s if step.rested_s is None else step.rested_s
+            from_s, until_s = None, (rested_s + ended_s) / 2.0
         else:
             from_s, until_s = step.settled_s, ended_s
             if from_s is None:

@@ -12,7 +12,8 @@ to arrive:
   time from the freshest bursts (each burst is a lower bound: it was taken before it came).
 - `ProgramClock` maps the controller's program time onto WIMU time by one offset. Each line
   gives `WIMU now at arrival - its program time`, which is the true offset plus that line's
-  delay; the smallest over recent lines is the least delayed one. A late STEPEND then no
+  delay (less any lag of the "now" estimate); a low quantile over recent lines is the
+  prompt ones' value. A late STEPEND then no
   longer lets the next ramp into a step: its own time says when the step ended.
 - `SampleRecord` keeps the run's samples (and the reported rates) until a window is cut from
   them, by WIMU time alone, so membership does not depend on which stream came first.
@@ -38,9 +39,10 @@ _RATE_REFINEMENTS = 2
 # "Now" is extrapolated only from bursts this recent: an error in the rate grows with the
 # span it is extrapolated over, and the freshest bursts are the tightest bounds anyway.
 _MAX_EXTRAPOLATION_WALL_S = 0.1
-# Status lines whose offsets the program clock takes the least of (10 s of a 0.1 s status
-# period): enough that one came promptly, recent enough to follow a slow clock drift.
+# Status lines whose offsets the program clock takes a low quantile of (10 s of a 0.1 s
+# status period): enough that many came promptly, recent enough to follow a slow drift.
 _RECENT_STATUS_LINES = 100
+_OFFSET_QUANTILE = 0.1
 
 
 class DeviceClock:
@@ -134,9 +136,21 @@ class ProgramClock:
             self._offsets_s.append(device_now_s - program_time_s)
         return program_time_s
 
+    @property
+    def offset_s(self) -> float:
+        """WIMU time minus program time: a low quantile of the recent lines' offsets.
+
+        Most lines come promptly and a few late (those lie above); on a starved host a few
+        are also dated by a WIMU "now" that lagged (those lie below). The least would trust
+        the worst of those; the low quantile sits at the prompt lines' edge.
+        """
+        if not self._offsets_s:
+            return 0.0
+        return float(np.quantile(self._offsets_s, _OFFSET_QUANTILE))
+
     def device_s(self, program_time_s: float) -> float:
-        """WIMU time of a program time, by the least delayed line seen recently."""
-        return program_time_s + (min(self._offsets_s) if self._offsets_s else 0.0)
+        """WIMU time of a program time."""
+        return program_time_s + self.offset_s
 
 
 class SampleRecord:
@@ -170,7 +184,7 @@ class SampleRecord:
         keep = (t_s >= from_s) & (t_s < until_s)
         later = t_s >= until_s
         self._t_s, self._codes = [t_s[later]], [codes[later]]
-        status_s = np.array([clock.device_s(p) for p in self._status_program_s])
+        status_s = np.array(self._status_program_s) + clock.offset_s
         rates_dps = np.array([0.0, *self._status_rate_dps])
         t_kept = t_s[keep]
         table_rate_dps = rates_dps[np.searchsorted(status_s, t_kept, side="right")]

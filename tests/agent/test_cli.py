@@ -43,6 +43,17 @@ def capture(simulator: dict, out, *extra: str, timeout_s: float = 30.0):
         capture_output=True, text=True, timeout=timeout_s)
 
 
+def wait_for_first_step(run_dir, timeout_s: float = 20.0) -> None:
+    """Until the capture has a step on disk: its program is running."""
+    header_path = run_dir / "run.json"
+    deadline_s = time.monotonic() + timeout_s
+    while time.monotonic() < deadline_s:
+        if header_path.exists() and json.loads(header_path.read_text())["steps"]:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"no step in {run_dir} after {timeout_s:g} s")
+
+
 def test_quick_run_agrees_with_the_truth_file(simulator, tmp_path):
     """The issue's acceptance test: a quick simulated run, its step means against the truth."""
     started_s = time.monotonic()
@@ -89,13 +100,7 @@ def test_ctrl_c_aborts_cleanly_and_keeps_the_steps(simulator, tmp_path):
          simulator["base_station"], "--serial", "SN-CLI-2", "--out", str(tmp_path / "run"),
          "--profile", "gyrfine"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    # Interrupt once the first step is on disk.
-    header_path = tmp_path / "run" / "run.json"
-    deadline_s = time.monotonic() + 20.0
-    while time.monotonic() < deadline_s:
-        if header_path.exists() and json.loads(header_path.read_text())["steps"]:
-            break
-        time.sleep(0.05)
+    wait_for_first_step(tmp_path / "run")
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=20)
     assert process.returncode == 3, stderr
@@ -116,7 +121,8 @@ def test_estop_through_the_control_socket_ends_the_run(simulator, tmp_path):
          simulator["base_station"], "--serial", "SN-CLI-3", "--out", str(tmp_path / "run"),
          "--profile", "gyrfine"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.5)
+    # Pressed before the program starts, the e-stop would refuse EXEC (an error, not abort).
+    wait_for_first_step(tmp_path / "run")
     assert send_control(simulator["control"], "estop on") == {"ok": True}
     _, stderr = process.communicate(timeout=20)
     assert process.returncode == 3
