@@ -61,13 +61,18 @@ def step_file_name(index: int) -> str:
     return f"step_{index:03d}.csv"
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
         fh.write(text)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
+
+
+def write_header(path: Path, header: dict[str, Any]) -> None:
+    """RUN_DIR/run.json, atomically."""
+    write_atomic(Path(path) / "run.json", json.dumps(header, indent=2) + "\n")
 
 
 def format_step_csv(channel_names: list[str], t_s: np.ndarray, table_rate_dps: np.ndarray,
@@ -89,13 +94,13 @@ class RunDirWriter:
         self._write_header()
 
     def _write_header(self) -> None:
-        _write_atomic(self.path / "run.json", json.dumps(self.header, indent=2) + "\n")
+        write_header(self.path, self.header)
 
     def write_step(self, index: int, commanded_rate_dps: float, t_s: np.ndarray,
                    table_rate_dps: np.ndarray, codes: np.ndarray, **extra: Any) -> Path:
         name = step_file_name(index)
-        _write_atomic(self.path / name,
-                      format_step_csv(self.channel_names, t_s, table_rate_dps, codes))
+        write_atomic(self.path / name,
+                     format_step_csv(self.channel_names, t_s, table_rate_dps, codes))
         self.header["steps"] = [s for s in self.header["steps"] if s["index"] != index]
         self.header["steps"].append(
             {"index": index, "commanded_rate_dps": commanded_rate_dps, "file": name, **extra})

@@ -95,6 +95,11 @@ class Spool:
             self._path(seq).unlink(missing_ok=True)
         return True
 
+    def holds(self, run_id: int, subject: AckSubject) -> bool:
+        """Whether a message of this key waits for its ack."""
+        with self._lock:
+            return (run_id, subject) in self._seq_of
+
     def after(self, seq: int) -> list[tuple[int, str]]:
         """(seq, JSON text) of every held message with a sequence number above `seq`, in order."""
         with self._lock:

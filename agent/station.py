@@ -6,6 +6,12 @@ DATA_DIR/runs/run-<id>/, and forwards the capture's status (throttled, unspooled
 steps and end (spooled, acknowledged) through the link. One run at a time: a second start is
 refused with a run_finished "error" saying which run is busy. Teardown always runs: the table
 is told to stop and both ports are closed, whatever ended the run.
+
+A run's end is reported once: DATA_DIR/reported/run-<id> records that its run_finished is in
+the spool. On start, a run directory without that record is a run the previous agent process
+never reported (it was killed): one still capturing (no outcome in run.json) has its table
+stopped and is ended "error"; one whose capture had ended is reported with its own outcome.
+Its steps already spooled are resent by the link as usual.
 """
 from __future__ import annotations
 
@@ -14,6 +20,7 @@ import json
 import logging
 import threading
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 from agent.capture import Capture, CapturedStep, CaptureRequest
@@ -21,6 +28,7 @@ from agent.devices.base_station import TinyOsBaseStation
 from agent.devices.interfaces import DeviceError
 from agent.devices.microlynx import MicroLynx
 from agent.link import Link
+from agent.rundir import write_atomic, write_header
 from agent.protocol import (Abort, RunFinished, RunStarted, Samples, Start, Status,
                             StepMessage)
 from agent.spool import Spool
@@ -28,6 +36,7 @@ from agent.spool import Spool
 log = logging.getLogger(__name__)
 
 _STATUS_FIELDS = frozenset(Status.model_fields) - {"type", "run_id"}
+RESTART_REASON = "agent restarted mid-run; the table was stopped"
 
 
 def software_version() -> str:
@@ -56,6 +65,7 @@ class StationAgent:
         self.base_station_url = base_station_url
         self.data_dir = Path(data_dir)
         self.runs_dir = self.data_dir / "runs"
+        self.reported_dir = self.data_dir / "reported"
         self.station_name = station_name
         self._lock = threading.Lock()
         self._active: _ActiveRun | None = None
@@ -70,7 +80,57 @@ class StationAgent:
             return self._active.command.run_id if self._active else None
 
     def start(self) -> None:
+        # Before the first connection, so the hello already lists the recovered runs' ends.
+        self._recover_unreported_runs()
         self.link.start()
+
+    # -- runs a killed agent left unreported -----------------------------------------------
+
+    def _reported_marker(self, run_id: int) -> Path:
+        return self.reported_dir / f"run-{run_id}"
+
+    def _mark_reported(self, run_id: int) -> None:
+        self.reported_dir.mkdir(parents=True, exist_ok=True)
+        write_atomic(self._reported_marker(run_id), "")
+
+    def _recover_unreported_runs(self) -> None:
+        unreported = []
+        for run_dir in sorted(self.runs_dir.glob("run-*")):
+            run_id = int(run_dir.name.removeprefix("run-"))
+            header = self._read_header(run_dir)
+            if header is None or self._reported_marker(run_id).exists():
+                continue
+            if self.link.spool.holds(run_id, "finished"):
+                # Killed between spooling the end and recording it: it is reported.
+                self._mark_reported(run_id)
+                continue
+            unreported.append((run_id, run_dir, header))
+        if any(header.get("outcome") is None for _, _, header in unreported):
+            self._stop_table()
+        for run_id, run_dir, header in unreported:
+            if header.get("outcome") is None:
+                header.update(outcome="error", reason=RESTART_REASON,
+                              finished_at=datetime.now(timezone.utc)
+                              .isoformat(timespec="milliseconds"))
+                write_header(run_dir, header)
+            log.warning("run %s was left unreported by a previous agent: reporting it %s%s",
+                        run_id, header["outcome"],
+                        f": {header['reason']}" if header.get("reason") else "")
+            # The header travels with the end: the server takes it if run_started never came.
+            self._report_finished(run_id, header["outcome"], header.get("reason") or "",
+                                  len(header.get("steps", [])), header)
+
+    def _stop_table(self) -> None:
+        """Command the table to stop (open() itself aborts a running program); an absent or
+        unplugged controller cannot be turning the table under our program, so it is logged."""
+        turntable = MicroLynx(self.turntable_url)
+        try:
+            turntable.open()
+            turntable.stop()
+        except DeviceError as exc:
+            log.warning("could not stop the turntable of an interrupted run: %s", exc)
+        finally:
+            turntable.close()
 
     def stop(self, reason: str = "agent stopping", flush_timeout_s: float = 5.0) -> None:
         """Abort any run (teardown runs), give the link a moment to upload, then stop it."""
@@ -159,11 +219,15 @@ class StationAgent:
                 base_station.close()
             self._finish(active, outcome, reason, steps)
 
-    def _header(self, active: _ActiveRun) -> dict | None:
+    @staticmethod
+    def _read_header(run_dir: Path) -> dict | None:
         try:
-            return json.loads((active.run_dir / "run.json").read_text(encoding="utf-8"))
+            return json.loads((run_dir / "run.json").read_text(encoding="utf-8"))
         except FileNotFoundError:
             return None
+
+    def _header(self, active: _ActiveRun) -> dict | None:
+        return self._read_header(active.run_dir)
 
     def _send_started(self, active: _ActiveRun) -> None:
         # The capture writes run.json before its first status or step; it is the header.
@@ -192,12 +256,18 @@ class StationAgent:
 
     def _finish(self, active: _ActiveRun, outcome: str, reason: str, steps: int) -> None:
         self._send_started(active)
-        self.link.send(RunFinished(run_id=active.command.run_id, outcome=outcome,
-                                   reason=reason[:2000], steps_total=steps,
-                                   header=self._header(active) if active.started_sent
-                                   else None))
+        self._report_finished(active.command.run_id, outcome, reason, steps,
+                              self._header(active) if active.started_sent else None)
         log.info("run %s %s%s (%d steps)", active.command.run_id, outcome,
                  f": {reason}" if reason else "", steps)
         with self._lock:
             self._active = None
         self.link.send_status(Status(state="idle"))
+
+    def _report_finished(self, run_id: int, outcome: str, reason: str, steps: int,
+                         header: dict | None) -> None:
+        """Spool the run's end, then record that it is reported, so a restart never ends the
+        run a second time."""
+        self.link.send(RunFinished(run_id=run_id, outcome=outcome, reason=reason[:2000],
+                                   steps_total=steps, header=header))
+        self._mark_reported(run_id)

@@ -207,6 +207,38 @@ def test_an_agent_killed_during_an_outage_resends_its_spool_when_restarted(serve
         proxy.close()
 
 
+def test_an_agent_killed_mid_capture_stops_the_table_and_ends_the_run_when_restarted(
+        server, stack):
+    token, simulator, agent = stack(server)
+    with api_client(server, "operator") as api:
+        run_id = _start_run(api)
+        _wait_steps_stored(api, run_id, 1)
+        agent.process.kill()  # the lab PC crashes mid-capture; the table runs on
+        agent.process.wait(10)
+        assert _capture_ended(agent, run_id) is None
+        wait_until(lambda: send_control(simulator.ports["control"], "status")["table_rate_dps"],
+                   30, "the table to turn on without its agent")
+        restarted = AgentProcess(server.url, token, simulator.ports, agent.data_dir, "lab-1")
+        try:
+            run = _wait_finished(api, run_id, restarted)
+            run = _assert_all_landed(api, run_id, restarted)
+            _assert_table_stopped(simulator)
+            # Restarted once more: the run is reported, so nothing is sent about it again.
+            restarted.stop()
+            restarted = AgentProcess(server.url, token, simulator.ports, agent.data_dir,
+                                     "lab-1")
+            _wait_online(server, "lab-1", restarted)  # recovery runs before the link
+            assert restarted.spool_files() == []
+            assert restarted.log.read_text(errors="replace").count(
+                f"run {run_id} was left unreported") == 1
+        finally:
+            restarted.stop()
+    assert (run["status"], run["reason"]) == (
+        "error", "agent restarted mid-run; the table was stopped"), run
+    assert 1 <= len(run["steps"]) < QUICK_STEPS
+    assert _capture_ended(agent, run_id) == "error"
+
+
 # -- device faults ----------------------------------------------------------------------------
 
 @pytest.mark.parametrize("fault, status, reason_has", [
