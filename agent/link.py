@@ -195,8 +195,9 @@ class Link:
             log.error("server error: %s", message.message)
 
     def _send_loop(self, ws: ClientConnection) -> None:
-        """Send the spool from its start (the resend), then whatever arrives, until closed."""
-        sent_seq = -1
+        """Send the spool from its start (the resend), then whatever is put (new or replaced),
+        until closed."""
+        sent_revision = -1
         with self._wake:
             self._spool_dirty = True
             self._status_pending = self._latest_status is not None
@@ -212,8 +213,9 @@ class Link:
                     self._spool_dirty = False
                 if status is not None:
                     ws.send(status.to_json())
-                for seq, text in self.spool.after(sent_seq):
+                # Spool order is not revision order when a held message was replaced.
+                for revision, text in self.spool.after(sent_revision):
                     ws.send(text)
-                    sent_seq = seq
+                    sent_revision = max(sent_revision, revision)
         except (ConnectionClosed, OSError):
             return  # the receive loop sees the closure and reconnects

@@ -35,8 +35,11 @@ class Spool:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
-        # seq -> (key, JSON text); insertion order is seq order (seqs only grow, reload sorts).
-        self._entries: dict[int, tuple[Key, str]] = {}
+        # seq -> (key, JSON text, revision); insertion order is seq order (seqs only grow,
+        # reload sorts). One counter numbers both: a new message's seq and revision are the
+        # same number, a replacement keeps its place (seq) but takes the next revision, so a
+        # sender that tracks revisions sees it again (see `after`).
+        self._entries: dict[int, tuple[Key, str, int]] = {}
         self._seq_of: dict[Key, int] = {}
         self._next_seq = 0
         self._load()
@@ -60,7 +63,7 @@ class Spool:
                 log.error("spool file %s is unreadable (%s); moved aside as .corrupt", path, exc)
                 continue
             key = (message.run_id, ack_subject(message))
-            self._entries[seq] = (key, text)
+            self._entries[seq] = (key, text, seq)
             self._seq_of[key] = seq
             self._next_seq = max(self._next_seq, seq + 1)
 
@@ -69,10 +72,9 @@ class Spool:
         key = (message.run_id, ack_subject(message))
         text = message.to_json()
         with self._lock:
-            seq = self._seq_of.get(key)
-            if seq is None:
-                seq = self._next_seq
-                self._next_seq += 1
+            revision = self._next_seq
+            self._next_seq += 1
+            seq = self._seq_of.get(key, revision)
             path = self._path(seq)
             tmp = path.with_suffix(".tmp")
             with open(tmp, "w", encoding="utf-8") as fh:
@@ -81,7 +83,7 @@ class Spool:
                 os.fsync(fh.fileno())
             os.replace(tmp, path)
             _fsync_dir(self.directory)
-            self._entries[seq] = (key, text)
+            self._entries[seq] = (key, text, revision)
             self._seq_of[key] = seq
         return seq
 
@@ -100,16 +102,17 @@ class Spool:
         with self._lock:
             return (run_id, subject) in self._seq_of
 
-    def after(self, seq: int) -> list[tuple[int, str]]:
-        """(seq, JSON text) of every held message with a sequence number above `seq`, in order."""
+    def after(self, revision: int) -> list[tuple[int, str]]:
+        """(revision, JSON text) of every held message put after `revision` (new, or replaced
+        since), in spool order; the highest revision returned is where to continue from."""
         with self._lock:
-            return [(s, text) for s, (_, text) in self._entries.items() if s > seq]
+            return [(rev, text) for _, text, rev in self._entries.values() if rev > revision]
 
     def pending_runs(self) -> list[PendingRun]:
         """What is held, per run, for the hello."""
         runs: dict[int, dict] = {}
         with self._lock:
-            keys = [key for key, _ in self._entries.values()]
+            keys = [key for key, _, _ in self._entries.values()]
         for run_id, subject in keys:
             run = runs.setdefault(run_id, {"run_id": run_id, "step_indices": []})
             if subject in ("started", "finished"):

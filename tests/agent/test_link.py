@@ -170,6 +170,19 @@ def test_unacked_messages_are_resent_in_order_after_a_dropped_connection(peer, m
     assert len(peer.hellos[1].pending[0].step_indices) == 3
 
 
+def test_a_message_replaced_after_it_was_sent_is_sent_again_on_the_same_connection(
+        peer, make_link):
+    peer.acking = False  # the first version stays held, as when its ack has not come yet
+    link = make_link(peer.url)
+    assert link.online.wait(WAIT_S)
+    link.send(RunFinished(run_id=7, outcome="error", reason="first", steps_total=0))
+    wait_until(lambda: len(peer.received) == 1)
+    link.send(RunFinished(run_id=7, outcome="error", reason="second", steps_total=0))
+    wait_until(lambda: len(peer.received) == 2)
+    assert [m.reason for m in peer.received] == ["first", "second"]
+    assert len(peer.hellos) == 1 and link.connections == 1
+
+
 def test_a_fatal_refusal_stops_the_link_and_says_why(peer, make_link):
     peer.refuse_code = CLOSE_BAD_TOKEN
     link = make_link(peer.url)

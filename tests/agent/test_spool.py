@@ -71,6 +71,16 @@ def test_putting_the_same_key_again_replaces_in_place(tmp_path):
     assert parse_agent_message(spool.after(-1)[0][1]).reason == "y"
 
 
+def test_a_replaced_message_is_listed_again_after_what_was_already_taken(tmp_path):
+    spool = Spool(tmp_path)
+    _fill(spool)
+    taken = max(rev for rev, _ in spool.after(-1))
+    spool.put(RunFinished(run_id=1, outcome="error", reason="replaced", steps_total=0))
+    again = spool.after(taken)
+    assert [parse_agent_message(text).reason for _, text in again] == ["replaced"]
+    assert spool.after(max(rev for rev, _ in again)) == []
+
+
 def test_an_unreadable_file_is_kept_aside_not_deleted(tmp_path):
     (tmp_path / "000000000000.json").write_text('{"type": "status", "state": "RUN"}')
     (tmp_path / "000000000001.json").write_text("garbage")
