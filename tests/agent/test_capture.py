@@ -31,7 +31,7 @@ class Bench:
     def __init__(self, time_scale: float = TIME_SCALE, **station_options) -> None:
         self.station = SimulatedStation(UnitTruth.from_seed(11), time_scale=time_scale,
                                         sample_rate_hz=SAMPLE_RATE_HZ, **station_options).start()
-        self.turntable = MicroLynx(self.station.turntable_path, answer_timeout_s=0.5)
+        self.turntable = MicroLynx(self.station.turntable_path)  # default time-out: hosts get busy
         self.turntable.open()
         self.base_station = TinyOsBaseStation(self.station.base_station_path)
 

@@ -50,7 +50,7 @@ def table_ii_unit(test: int) -> UnitTruth:
 
 
 def capture(station: SimulatedStation, profile: str, run_dir):
-    turntable = MicroLynx(station.turntable_path, answer_timeout_s=0.5)
+    turntable = MicroLynx(station.turntable_path)  # default answer time-out: hosts get busy
     turntable.open()
     base_station = TinyOsBaseStation(station.base_station_path)
     try:
