@@ -7,17 +7,20 @@ steps and end (spooled, acknowledged) through the link. One run at a time: a sec
 refused with a run_finished "error" saying which run is busy. Teardown always runs: the table
 is told to stop and both ports are closed, whatever ended the run.
 
-A run's end is reported once: DATA_DIR/reported/run-<id> records that its run_finished is in
-the spool. On start, a run directory without that record is a run the previous agent process
-never reported (it was killed): one still capturing (no outcome in run.json) has its table
-stopped and is ended "error"; one whose capture had ended is reported with its own outcome.
-Its steps already spooled are resent by the link as usual.
+DATA_DIR/reported/run-<id> is the run's ledger: a line per step index, and "finished", once
+that message is in the spool. On start, a run whose ledger has no "finished" is one the previous
+agent process never reported (it was killed): one still capturing (no outcome in run.json) has
+its table stopped and is ended "error"; one whose capture had ended is reported with its own
+outcome. A step on disk that never reached the spool (killed between the two writes) is sent
+from its CSV; steps held in the spool are resent by the link as usual. So a run is finished
+once, and no step on disk is left unsent.
 """
 from __future__ import annotations
 
 import importlib.metadata
 import json
 import logging
+import os
 import threading
 import time
 from datetime import datetime, timezone
@@ -28,7 +31,7 @@ from agent.devices.base_station import TinyOsBaseStation
 from agent.devices.interfaces import DeviceError
 from agent.devices.microlynx import MicroLynx
 from agent.link import Link
-from agent.rundir import write_atomic, write_header
+from agent.rundir import RunDirError, read_run_dir, write_header
 from agent.protocol import (Abort, RunFinished, RunStarted, Samples, Start, Status,
                             StepMessage)
 from agent.spool import Spool
@@ -86,23 +89,34 @@ class StationAgent:
 
     # -- runs a killed agent left unreported -----------------------------------------------
 
-    def _reported_marker(self, run_id: int) -> Path:
+    def _ledger(self, run_id: int) -> Path:
         return self.reported_dir / f"run-{run_id}"
 
-    def _mark_reported(self, run_id: int) -> None:
+    def _record_reported(self, run_id: int, subject: int | str) -> None:
+        """Append `subject` to the run's ledger, durably: it is in the spool."""
         self.reported_dir.mkdir(parents=True, exist_ok=True)
-        write_atomic(self._reported_marker(run_id), "")
+        with open(self._ledger(run_id), "a", encoding="utf-8") as fh:
+            fh.write(f"{subject}\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def _reported(self, run_id: int) -> set[str]:
+        try:
+            text = self._ledger(run_id).read_text(encoding="utf-8")
+        except FileNotFoundError:
+            return set()
+        return set(text.split("\n")[:-1])  # a line cut short by a crash was never recorded
 
     def _recover_unreported_runs(self) -> None:
         unreported = []
         for run_dir in sorted(self.runs_dir.glob("run-*")):
             run_id = int(run_dir.name.removeprefix("run-"))
             header = self._read_header(run_dir)
-            if header is None or self._reported_marker(run_id).exists():
+            if header is None or "finished" in self._reported(run_id):
                 continue
             if self.link.spool.holds(run_id, "finished"):
                 # Killed between spooling the end and recording it: it is reported.
-                self._mark_reported(run_id)
+                self._record_reported(run_id, "finished")
                 continue
             unreported.append((run_id, run_dir, header))
         if any(header.get("outcome") is None for _, _, header in unreported):
@@ -116,9 +130,31 @@ class StationAgent:
             log.warning("run %s was left unreported by a previous agent: reporting it %s%s",
                         run_id, header["outcome"],
                         f": {header['reason']}" if header.get("reason") else "")
+            self._send_unspooled_steps(run_id, run_dir, header)
             # The header travels with the end: the server takes it if run_started never came.
             self._report_finished(run_id, header["outcome"], header.get("reason") or "",
                                   len(header.get("steps", [])), header)
+
+    def _send_unspooled_steps(self, run_id: int, run_dir: Path, header: dict) -> None:
+        reported = self._reported(run_id)
+        missing = {entry["index"] for entry in header.get("steps", [])
+                   if str(entry["index"]) not in reported
+                   and not self.link.spool.holds(run_id, entry["index"])}
+        if not missing:
+            return
+        try:
+            run = read_run_dir(run_dir)
+        except RunDirError as exc:
+            log.error("run %s: steps %s never reached the spool and cannot be read: %s",
+                      run_id, sorted(missing), exc)
+            return
+        entries = {entry["index"]: entry for entry in header["steps"]}
+        for step in run.steps:
+            if step.index in missing:
+                log.warning("run %s: step %d never reached the spool; sending it from disk",
+                            run_id, step.index)
+                self._send_step(run_id, step.index, step.commanded_rate_dps, step.t_s,
+                                step.table_rate_dps, step.codes, entries[step.index])
 
     def _stop_table(self) -> None:
         """Command the table to stop (open() itself aborts a running program); an absent or
@@ -247,12 +283,17 @@ class StationAgent:
         # The step's own fields in run.json (e.g. the azimuth stop angle) travel as `extra`.
         entry = next((s for s in (self._header(active) or {}).get("steps", [])
                       if s.get("index") == step.index), {})
+        self._send_step(active.command.run_id, step.index, step.commanded_rate_dps, step.t_s,
+                        step.table_rate_dps, step.codes, entry)
+
+    def _send_step(self, run_id: int, index: int, commanded_rate_dps: float, t_s, table_rate_dps,
+                   codes, entry: dict) -> None:
+        """Spool one step, its run.json `entry`'s other fields as `extra`, and ledger it."""
         extra = {k: v for k, v in entry.items() if k not in ("index", "commanded_rate_dps")}
         self.link.send(StepMessage(
-            run_id=active.command.run_id, index=step.index,
-            commanded_rate_dps=step.commanded_rate_dps,
-            samples=Samples.from_arrays(step.t_s, step.table_rate_dps, step.codes),
-            extra=extra))
+            run_id=run_id, index=index, commanded_rate_dps=commanded_rate_dps,
+            samples=Samples.from_arrays(t_s, table_rate_dps, codes), extra=extra))
+        self._record_reported(run_id, index)
 
     def _finish(self, active: _ActiveRun, outcome: str, reason: str, steps: int) -> None:
         self._send_started(active)
@@ -270,4 +311,4 @@ class StationAgent:
         run a second time."""
         self.link.send(RunFinished(run_id=run_id, outcome=outcome, reason=reason[:2000],
                                    steps_total=steps, header=header))
-        self._mark_reported(run_id)
+        self._record_reported(run_id, "finished")
