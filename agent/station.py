@@ -7,11 +7,11 @@ steps and end (spooled, acknowledged) through the link. One run at a time: a sec
 refused with a run_finished "error" saying which run is busy. Teardown always runs: the table
 is told to stop and both ports are closed, whatever ended the run.
 
-DATA_DIR/reported/run-<id> is the run's ledger: a line per step index, and "finished", once
-that message is in the spool. On start, a run whose ledger has no "finished" is one the previous
-agent process never reported (it was killed): one still capturing (no outcome in run.json) has
-its table stopped and is ended "error"; one whose capture had ended is reported with its own
-outcome. A step on disk that never reached the spool (killed between the two writes) is sent
+DATA_DIR/reported/run-<id> is the run's ledger: a line for "started", each step index and
+"finished", once that message is in the spool. On start, a run whose ledger has no "finished"
+is one the previous agent process never reported (it was killed): one still capturing (no
+outcome in run.json) has its table stopped and is ended "error"; one whose capture had ended is
+reported with its own outcome. A step on disk that never reached the spool (killed between the two writes) is sent
 from its CSV; steps held in the spool are resent by the link as usual. So a run is finished
 once, and no step on disk is left unsent.
 """
@@ -31,9 +31,9 @@ from agent.devices.base_station import TinyOsBaseStation
 from agent.devices.interfaces import DeviceError
 from agent.devices.microlynx import MicroLynx
 from agent.link import Link
-from agent.rundir import RunDirError, read_run_dir, write_header
 from agent.protocol import (Abort, RunFinished, RunStarted, Samples, Start, Status,
                             StepMessage)
+from agent.rundir import RunDirError, read_run_dir, write_header
 from agent.spool import Spool
 
 log = logging.getLogger(__name__)
@@ -113,6 +113,9 @@ class StationAgent:
             run_id = int(run_dir.name.removeprefix("run-"))
             header = self._read_header(run_dir)
             if header is None or "finished" in self._reported(run_id):
+                continue
+            if header.get("outcome") is not None and not self._ledger(run_id).exists():
+                # An ended run without any ledger predates the ledger: its agent reported it.
                 continue
             if self.link.spool.holds(run_id, "finished"):
                 # Killed between spooling the end and recording it: it is reported.
@@ -271,6 +274,7 @@ class StationAgent:
             header = self._header(active)
             if header is not None:
                 self.link.send(RunStarted(run_id=active.command.run_id, header=header))
+                self._record_reported(active.command.run_id, "started")
                 active.started_sent = True
 
     def _on_status(self, active: _ActiveRun, status: dict) -> None:
