@@ -145,17 +145,20 @@ def test_round_trip_of_arbitrary_bodies(bodies):
     assert deframer.drops == {}
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=200, deadline=None, derandomize=True, database=None)
 @given(st.lists(st.tuples(st.binary(max_size=40).map(lambda g: g.replace(b"\x7e", b"")),
                           st.binary(min_size=2, max_size=60)), max_size=8))
 def test_frames_survive_garbage_between_them(items):
     # Garbage without a flag becomes its own bad segment; the next frame is intact unless
     # the garbage ends in an unescaped escape (a resync, which loses that frame by design).
+    # Before the very first flag the deframer is not yet in sync: it skips what comes, so an
+    # escape there resyncs nothing (found by hypothesis: garbage b"}" ahead of one frame).
     stream, expected = b"", []
     for garbage, body in items:
+        in_sync = bool(stream)
         stream += garbage + tinyos.encode_frame(body)
         trailing = len(garbage) - len(garbage.rstrip(b"\x7d"))
-        if trailing % 2 == 0:
+        if trailing % 2 == 0 or not in_sync:
             expected.append(body)
     assert tinyos.Deframer().feed(stream) == expected
 
