@@ -14,11 +14,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import httpx
@@ -31,41 +28,14 @@ from app.settings import Settings
 from tests.app.conftest import (add_user, app, client, client_as, database_url,  # noqa: F401
                                 engine, session_factory, settings)
 
+from tests.processes import free_port, stop_process, wait_until  # noqa: F401 (re-exported)
+
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 START_TIMEOUT_S = 60.0
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.1):
-    """The predicate's first truthy result; AssertionError naming `what` on timeout."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        result = predicate()
-        if result:
-            return result
-        time.sleep(interval_s)
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
-
-
 def _wimucal(*args: str) -> list[str]:
     return [sys.executable, "-m", "app.cli", *args]
-
-
-def stop_process(process: subprocess.Popen, timeout_s: float = 15.0) -> int:
-    """SIGTERM (the process's clean stop), then SIGKILL if it does not exit; its status."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait(timeout_s)
-    return process.returncode
 
 
 def _log_tail(path: Path, chars: int = 3000) -> str:

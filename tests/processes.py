@@ -1,0 +1,37 @@
+"""Helpers for tests that run real processes on loopback: a free port, waiting for a
+condition, and stopping a child the way an operator would (SIGTERM, then SIGKILL)."""
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import time
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.1):
+    """The predicate's first truthy result; AssertionError naming `what` on timeout."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        result = predicate()
+        if result:
+            return result
+        time.sleep(interval_s)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def stop_process(process: subprocess.Popen, timeout_s: float = 15.0) -> int:
+    """SIGTERM (the process's clean stop), then SIGKILL if it does not exit; its status."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait(timeout_s)
+    return process.returncode
