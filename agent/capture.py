@@ -1,7 +1,7 @@
 """The step capture: the paper's Data Gathering tool as a state machine.
 
 Starts the controller's stored program, follows its status lines and files the WIMU's samples
-into one step file per step (agent.rundir). Every step is a window of WIMU time: it opens
+into one step file per step (app.contracts.rundir). Every step is a window of WIMU time: it opens
 `settle_s` after the controller says the ramp is over and closes `settle_s` before the
 controller's step-end. Time is the WIMU's own (sequence number / sample rate, unwrapped),
 never wall time: the simulator's time scale makes wall time meaningless, and the WIMU's clock
@@ -27,26 +27,34 @@ The capture opens and closes no port: its caller owns the devices.
 """
 from __future__ import annotations
 
-import importlib.metadata
 import math
 import queue
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from agent.capture_timing import DeviceClock, ProgramClock, SampleRecord
-from agent.devices.interfaces import (CHANNELS, BaseStationReader, DeviceError, DeviceUnplugged,
-                                      PacketCounts, TableStatus, TestState, TurntableController,
-                                      WimuSample)
-from agent.orientation import Mount
-from agent.profiles import RADIUS_VARIABLE, Profile, check_radius, get_profile
-from agent.rundir import RunDirWriter
+from agent.devices.interfaces import (
+    BaseStationReader,
+    DeviceError,
+    DeviceUnplugged,
+    PacketCounts,
+    TableStatus,
+    TestState,
+    TurntableController,
+    WimuSample,
+)
+from app.contracts.channels import CHANNELS
+from app.contracts.orientation import Mount
+from app.contracts.profiles import RADIUS_VARIABLE, Profile, check_radius, get_profile
+from app.contracts.rundir import RunDirWriter
+from app.contracts.version import software_version
 
 # How long the capture waits for an event: bounds how late abort() and silence are seen.
 _POLL_S = 0.05
@@ -99,14 +107,8 @@ class _RunEnded(Exception):
 
 
 def _utc_now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
 
-
-def _software_version() -> str:
-    try:
-        return importlib.metadata.version("wimucal")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown"
 
 
 def validate_request(request: CaptureRequest) -> tuple[Profile, Mount]:
@@ -245,7 +247,8 @@ class Capture:
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         pumps = [_Pump("base station", self.base_station.read_samples, self._events),
                  _Pump("turntable", self.turntable.read_status, self._events)]
-        outcome, reason = "error", "capture failed"
+        outcome: str = "error"
+        reason: str | None = "capture failed"
         try:
             self._start_program()
             for pump in pumps:
@@ -303,13 +306,14 @@ class Capture:
             "finished_at": None,
             "outcome": None,
             "reason": None,
-            "software_version": _software_version(),
+            "software_version": software_version(),
         }
 
     def _start_program(self) -> None:
         try:
             if self.profile.needs_radius:
-                self.turntable.set_variable(RADIUS_VARIABLE, self.request.radius_m)
+                self.turntable.set_variable(RADIUS_VARIABLE,
+                                            check_radius(self.profile.name, self.request.radius_m))
             self.turntable.start_program(self.profile.program)
         except DeviceUnplugged as exc:
             raise _RunEnded("error", f"turntable unplugged: {exc}") from exc
@@ -320,7 +324,7 @@ class Capture:
         last_status_wall_s = self._last_samples_wall_s = time.monotonic()
         while True:
             if self._aborted.is_set():
-                raise _RunEnded("aborted", self._abort_reason)
+                raise _RunEnded("aborted", self._abort_reason or "operator abort")
             try:
                 source, wall_s, item = self._events.get(timeout=_POLL_S)
             except queue.Empty:
@@ -417,6 +421,8 @@ class Capture:
     def _end_step(self, ended_s: float) -> None:
         """Close the open step, which ended at program time ended_s."""
         step, self._open = self._open, None
+        if step is None:
+            return
         if self._continuous:
             # Mid-pause: the table is at rest there, whichever way the timing errs.
             rested_s = ended_s if step.rested_s is None else step.rested_s

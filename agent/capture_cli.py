@@ -15,7 +15,7 @@ from agent.capture import Capture, CapturedStep, CaptureRequest, validate_reques
 from agent.devices.base_station import TinyOsBaseStation
 from agent.devices.interfaces import DeviceError
 from agent.devices.microlynx import MicroLynx
-from agent.profiles import PROFILES
+from app.contracts.profiles import PROFILES
 
 EXIT_CODES = {"completed": 0, "error": 1, "aborted": 3}
 EXIT_USAGE = 2

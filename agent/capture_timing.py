@@ -24,7 +24,7 @@ import collections
 
 import numpy as np
 
-from agent.devices.interfaces import CHANNELS
+from app.contracts.channels import CHANNELS
 
 _SEQUENCE_MODULO = 65536
 # Bursts the device clock remembers (about a second of the simulator's chunks): the oldest

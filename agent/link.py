@@ -16,15 +16,26 @@ from __future__ import annotations
 import logging
 import random
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 from websockets.exceptions import ConnectionClosed, InvalidURI, WebSocketException
 from websockets.sync.client import ClientConnection, connect
 
-from agent.protocol import (FATAL_CLOSE_CODES, PROTOCOL_VERSION, Abort, Ack, Hello,
-                            ProtocolError, Reliable, ServerError, Start, Status, Welcome,
-                            parse_server_message)
 from agent.spool import Spool
+from app.contracts.protocol import (
+    FATAL_CLOSE_CODES,
+    PROTOCOL_VERSION,
+    Abort,
+    Ack,
+    Hello,
+    ProtocolError,
+    Reliable,
+    ServerError,
+    Start,
+    Status,
+    Welcome,
+    parse_server_message,
+)
 
 log = logging.getLogger(__name__)
 

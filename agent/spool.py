@@ -12,8 +12,17 @@ import os
 import threading
 from pathlib import Path
 
-from agent.protocol import (AckSubject, PendingRun, ProtocolError, Reliable, RunFinished,
-                            RunStarted, StepMessage, ack_subject, parse_agent_message)
+from app.contracts.protocol import (
+    AckSubject,
+    PendingRun,
+    ProtocolError,
+    Reliable,
+    RunFinished,
+    RunStarted,
+    StepMessage,
+    ack_subject,
+    parse_agent_message,
+)
 
 log = logging.getLogger(__name__)
 

@@ -8,45 +8,47 @@ refused with a run_finished "error" saying which run is busy. Teardown always ru
 is told to stop and both ports are closed, whatever ended the run.
 
 DATA_DIR/reported/run-<id> is the run's ledger: a line for "started", each step index and
-"finished", once that message is in the spool. On start, a run whose ledger has no "finished"
-is one the previous agent process never reported (it was killed): one still capturing (no
-outcome in run.json) has its table stopped and is ended "error"; one whose capture had ended is
-reported with its own outcome. A step on disk that never reached the spool (killed between the two writes) is sent
-from its CSV; steps held in the spool are resent by the link as usual. So a run is finished
-once, and no step on disk is left unsent.
+"finished", once that message is in the spool. On start, a run whose ledger has no "finished" is
+one the previous agent process never reported (it was killed): one still capturing (no outcome
+in run.json) has its table stopped and is ended "error"; one whose capture had ended is reported
+with its own outcome. A step on disk that never reached the spool (killed between the two
+writes) is sent from its CSV; steps held in the spool are resent by the link as usual. So a run
+is finished once, and no step on disk is left unsent.
 """
 from __future__ import annotations
 
-import importlib.metadata
 import json
 import logging
 import os
 import threading
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 from agent.capture import Capture, CapturedStep, CaptureRequest
 from agent.devices.base_station import TinyOsBaseStation
 from agent.devices.interfaces import DeviceError
 from agent.devices.microlynx import MicroLynx
 from agent.link import Link
-from agent.protocol import (Abort, RunFinished, RunStarted, Samples, Start, Status,
-                            StepMessage)
-from agent.rundir import RunDirError, read_run_dir, write_header
 from agent.spool import Spool
+from app.contracts.protocol import (
+    Abort,
+    RunFinished,
+    RunStarted,
+    Samples,
+    Start,
+    Status,
+    StepMessage,
+)
+from app.contracts.rundir import RunDirError, read_run_dir, write_header
+from app.contracts.version import software_version
 
 log = logging.getLogger(__name__)
 
 _STATUS_FIELDS = frozenset(Status.model_fields) - {"type", "run_id"}
 RESTART_REASON = "agent restarted mid-run; the table was stopped"
 
-
-def software_version() -> str:
-    try:
-        return importlib.metadata.version("wimucal")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown"
 
 
 class _ActiveRun:
@@ -127,7 +129,7 @@ class StationAgent:
         for run_id, run_dir, header in unreported:
             if header.get("outcome") is None:
                 header.update(outcome="error", reason=RESTART_REASON,
-                              finished_at=datetime.now(timezone.utc)
+                              finished_at=datetime.now(UTC)
                               .isoformat(timespec="milliseconds"))
                 write_header(run_dir, header)
             log.warning("run %s was left unreported by a previous agent: reporting it %s%s",
@@ -285,7 +287,7 @@ class StationAgent:
     def _on_step(self, active: _ActiveRun, step: CapturedStep) -> None:
         self._send_started(active)
         # The step's own fields in run.json (e.g. the azimuth stop angle) travel as `extra`.
-        entry = next((s for s in (self._header(active) or {}).get("steps", [])
+        entry: dict[str, Any] = next((s for s in (self._header(active) or {}).get("steps", [])
                       if s.get("index") == step.index), {})
         self._send_step(active.command.run_id, step.index, step.commanded_rate_dps, step.t_s,
                         step.table_rate_dps, step.codes, entry)

@@ -18,8 +18,8 @@ import threading
 from pathlib import Path
 from urllib.parse import urlsplit, urlunsplit
 
-from agent.protocol import PROTOCOL_VERSION
 from agent.station import StationAgent
+from app.contracts.protocol import PROTOCOL_VERSION
 
 AGENT_PATH = "/agent/ws"
 

@@ -1,6 +1,6 @@
 """`wimucal analyze RUN_DIR`: calibrate a run directory offline and write the results beside it.
 
-Reads the run directory (agent.rundir), calls the engine (app.calibration), and writes into
+Reads the run directory (app.contracts.rundir), calls the engine (app.calibration), and writes into
 RUN_DIR: calibration.json (machine-readable), report.md (for people) and response.html (the
 interactive response curves, plotly.js embedded: lab networks are often closed). With --json
 it prints the channel's JSON object (a list when no channel is named) on stdout.
@@ -17,19 +17,21 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.rundir import RunData, RunDirError, read_run_dir
 from app.calibration import ALGORITHM_VERSION, CalibrationError, calibrate_run
 from app.calibration.engine import METHODS
 from app.calibration.stimulus import STIMULUS_KIND, STIMULUS_UNIT
+from app.contracts.rundir import RunData, RunDirError, read_run_dir
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a run directory (run.json + step CSVs)")
+    parser.add_argument("run_dir", metavar="RUN_DIR", type=Path,
+                        help="a run directory (run.json + step CSVs)")
     parser.add_argument("--channel", help="calibrate only this channel (e.g. gyro_z_440)")
     parser.add_argument("--method", choices=METHODS, default="robust",
                         help="linear-range rule: robust (default) or the paper's slope threshold")
     parser.add_argument("--threshold", type=float, default=None,
-                        help="slope method: allowed relative change of the local slope (default 0.05)")
+                        help="slope method: allowed relative change of the local slope "
+                             "(default 0.05)")
     parser.add_argument("--radius-tolerance", type=float, default=None, metavar="METRES",
                         help="centripetal runs: radius uncertainty, for its share of the "
                              "sensitivity uncertainty (default: run.json radius_tolerance_m)")
@@ -87,7 +89,8 @@ def report_markdown(document: dict, skipped: list[str]) -> str:
               "|---|---|---|---|---|---|---|---|---|---|"]
     for c in document["channels"]:
         lines.append(
-            f"| {c['channel']} | {c['role']} | {c['zero_offset_lsb']:.3f} ± {c['zero_offset_stderr']:.2g} "
+            f"| {c['channel']} | {c['role']} "
+            f"| {c['zero_offset_lsb']:.3f} ± {c['zero_offset_stderr']:.2g} "
             f"| {c['sensitivity']:.5g} ± {c['sensitivity_stderr']:.2g} "
             f"| {c['range_min']:g} .. {c['range_max']:g} {c['unit']} "
             f"| {_fmt(c['nonlinearity_pct_fs'], 3)} / {_fmt(c['nonlinearity_rms_pct_fs'], 3)} "
@@ -144,7 +147,8 @@ def response_html(document: dict) -> str:
             x = [s["stimulus"] for s in group]
             fig.add_trace(go.Scatter(x=x, y=[s["mean_lsb"] for s in group], mode="markers",
                                      name=f"{name} steps", marker={"symbol": symbol},
-                                     error_y={"type": "data", "array": [s["stderr_lsb"] for s in group]},
+                                     error_y={"type": "data",
+                                              "array": [s["stderr_lsb"] for s in group]},
                                      text=text), row=1, col=1)
             fig.add_trace(go.Scatter(x=x, y=[s["residual_lsb"] for s in group], mode="markers",
                                      name=f"{name} residual", marker={"symbol": symbol},
@@ -204,7 +208,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(results[0] if args.channel else results, indent=2))
     else:
         for c in results:
-            print(f"{c['channel']:12s} offset {c['zero_offset_lsb']:9.3f} ± {c['zero_offset_stderr']:.2g} lsb"
+            print(f"{c['channel']:12s} "
+                  f"offset {c['zero_offset_lsb']:9.3f} ± {c['zero_offset_stderr']:.2g} lsb"
                   f"  sensitivity {c['sensitivity']:9.5f} ± {c['sensitivity_stderr']:.2g}"
                   f"  range {c['range_min']:g}..{c['range_max']:g} {c['unit']}")
         print(f"wrote {args.run_dir / 'calibration.json'}, report.md, response.html")

@@ -62,7 +62,7 @@ def upgrade_database(database_url: str) -> None:
     command.upgrade(alembic_config(database_url), "head")
 
 
-def _revisions(engine: Engine, database_url: str) -> tuple[str | None, str]:
+def _revisions(engine: Engine, database_url: str) -> tuple[str | None, str | None]:
     head = ScriptDirectory.from_config(alembic_config(database_url)).get_current_head()
     with engine.connect() as connection:
         current = MigrationContext.configure(connection).get_current_revision()

@@ -46,6 +46,7 @@ def _children(data_dir: Path, url: str, token: str, time_scale: float) -> list[s
         [*command, "simulate", "--seed", "1", "--time-scale", str(time_scale),
          "--truth-out", str(data_dir / "sim" / "truth.json")],
         stdout=subprocess.PIPE, stderr=(data_dir / "simulate.log").open("ab"), text=True)
+    assert simulator.stdout is not None  # stdout=PIPE
     ports = json.loads(simulator.stdout.readline())
     agent = subprocess.Popen(
         [*command, "agent", "--server", url, "--turntable", ports["turntable"],

@@ -17,8 +17,8 @@ from typing import get_args
 
 import httpx
 
-from agent.rundir import RunDirError, read_run_dir
 from app.auth.csrf import CSRF_HEADER
+from app.contracts.rundir import RunDirError, read_run_dir
 from app.schemas import RunKind
 
 UPLOAD_TIMEOUT_S = 120.0  # the server analyses the run before it answers

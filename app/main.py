@@ -5,22 +5,25 @@ browser pages (/). A 401 on a page becomes a redirect to the login form.
 """
 from __future__ import annotations
 
+from collections.abc import Awaitable, Callable
 from contextlib import asynccontextmanager
+from typing import TypeVar
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
-from fastapi.responses import JSONResponse
 
 from app.auth.access import NotAuthenticated
 from app.auth.login_redirect import redirect_to_login
 from app.db import make_engine, make_session_factory, prepare_database
+from app.routes import agent_ws, api_errors, auth, pages
 from app.routes.api import api_router
 from app.services import ServiceError, profiles, stations
+from app.services.station_hub import StationHub
 from app.settings import Settings
 
-from app.routes import agent_ws, api_errors, auth, pages
-from app.services.station_hub import StationHub
+E = TypeVar("E", bound=Exception)
 
 OPENAPI_TAGS = [
     {"name": "devices", "description": "WIMUs by serial number, their history and current "
@@ -41,6 +44,16 @@ OPENAPI_TAGS = [
 
 async def _service_error(_request: Request, exc: ServiceError) -> JSONResponse:
     return JSONResponse(status_code=exc.status, content={"detail": exc.message})
+
+
+def _handle(app: FastAPI, exc_type: type[E],
+            handler: Callable[[Request, E], Awaitable[Response]]) -> None:
+    """Register `handler` for `exc_type`; Starlette types every handler as taking any
+    Exception, and calls this one only for exc_type."""
+    async def call(request: Request, exc: Exception) -> Response:
+        assert isinstance(exc, exc_type)
+        return await handler(request, exc)
+    app.add_exception_handler(exc_type, call)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -68,10 +81,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = engine
     app.state.session_factory = session_factory
     app.state.hub = StationHub(session_factory)
-    app.add_exception_handler(ServiceError, _service_error)
-    app.add_exception_handler(RequestValidationError, api_errors.validation_error)
-    app.add_exception_handler(HTTPException, api_errors.http_error)
-    app.add_exception_handler(NotAuthenticated, redirect_to_login)
+    _handle(app, ServiceError, _service_error)
+    _handle(app, RequestValidationError, api_errors.validation_error)
+    _handle(app, HTTPException, api_errors.http_error)
+    _handle(app, NotAuthenticated, redirect_to_login)
     app.include_router(api_router)
     app.include_router(agent_ws.router)
     app.include_router(auth.router)

@@ -146,7 +146,7 @@ class DeviceHistory(DevicePublic):
     calibrations: list[CalibrationPublic] = Field(description="Of those runs, every version.")
 
     @classmethod
-    def from_history(cls, device, runs) -> "DeviceHistory":
+    def from_history(cls, device, runs) -> DeviceHistory:
         return cls(serial=device.serial, model=device.model, created_at=device.created_at,
                    run_count=len(runs), runs=[RunPublic.model_validate(r) for r in runs],
                    calibrations=[CalibrationPublic.model_validate(c)
@@ -187,7 +187,7 @@ class DeviceCalibration(BaseModel):
     channels: list[ConversionValue]
 
     @classmethod
-    def from_current(cls, device, calibrations) -> "DeviceCalibration":
+    def from_current(cls, device, calibrations) -> DeviceCalibration:
         def approved_at(calibration):
             times = [r.created_at for r in calibration.reviews if r.state == "approved"]
             return times[-1] if times else None

@@ -13,7 +13,7 @@ from app.settings import Settings
 
 # On SIGTERM, how long open connections may finish before they are closed: live pages hold
 # SSE streams for up to a minute (app/routes/live.py), and EventSource reconnects by itself.
-GRACEFUL_SHUTDOWN_S = 5.0
+GRACEFUL_SHUTDOWN_S = 5
 # flag -> Settings field; a flag given on the command line overrides the environment.
 OVERRIDES = {"host": "host", "port": "port", "database_url": "database_url",
              "data_dir": "data_dir"}

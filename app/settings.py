@@ -47,7 +47,7 @@ class Settings(BaseSettings):
                                                "(plain http://127.0.0.1).")
 
     @model_validator(mode="after")
-    def _derive_and_check(self) -> "Settings":
+    def _derive_and_check(self) -> Settings:
         if not self.database_url:
             self.database_url = f"sqlite:///{(self.data_dir / 'wimucal.db').as_posix()}"
         if self.session_cookie_secure is None:

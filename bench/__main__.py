@@ -18,7 +18,7 @@ def discover() -> list[str]:
 
 def run_one(name: str, args: list[str]) -> int:
     module = importlib.import_module(f"bench.bench_{name}")
-    sys.argv = [module.__file__, *args]
+    sys.argv = [module.__file__ or name, *args]
     print(f"== bench {name}", flush=True)
     return int(module.main() or 0)
 

@@ -20,7 +20,7 @@ import statistics
 import sys
 import tempfile
 import time
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,7 +39,7 @@ POSTGRES_ADMIN = "postgresql://postgres@127.0.0.1:5432/test"
 POSTGRES_BENCH = "postgresql+psycopg://postgres@127.0.0.1:5432/wimucal_bench"
 CHUNK_ROWS = 20_000
 REQUESTS = 300
-T0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
+T0 = datetime(2026, 1, 1, tzinfo=UTC)
 # What the engine stores per channel, cut to the size of its scalars (the step table is
 # left out: it does not change which rows a query touches).
 RESULT = {"channel": "", "unit": "deg/s", "range_min": -300.0, "range_max": 300.0,

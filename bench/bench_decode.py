@@ -22,8 +22,8 @@ sys.path.insert(0, str(ROOT))
 
 from agent.devices import tinyos, wimu_packet  # noqa: E402
 from agent.devices.base_station import TinyOsBaseStation  # noqa: E402
-from agent.orientation import Mount  # noqa: E402
 from agent.sim.wimu import SensorModel, UnitTruth, kinematics  # noqa: E402
+from app.contracts.orientation import Mount  # noqa: E402
 
 N_PACKETS = 100_000
 SAMPLE_RATE_HZ = 200.0
@@ -70,12 +70,12 @@ def main() -> int:
     for chunk_bytes in (4096, 65536):
         pieces = chunks(stream, chunk_bytes)
 
-        def deframe_only():
+        def deframe_only(pieces=pieces):
             deframer = tinyos.Deframer()
             for piece in pieces:
                 deframer.feed(piece)
 
-        def full_decode():
+        def full_decode(pieces=pieces):
             reader = TinyOsBaseStation("loop://")
             got = sum(len(reader.decode(piece)) for piece in pieces)
             assert got == N_PACKETS, (got, reader.counts)

@@ -2,7 +2,7 @@
 
 Measures (medians over repeats) the engine's computation on a RunData already in memory
 (calibrate_run over every gyro channel of a rate run) and loading the run directory from disk
-(agent.rundir.read_run_dir). Targets: engine < 50 ms, load < 500 ms.
+(app.contracts.rundir.read_run_dir). Targets: engine < 50 ms, load < 500 ms.
 """
 from __future__ import annotations
 
@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.orientation import Mount
-from agent.rundir import RunDirWriter, read_run_dir
 from agent.sim.wimu import SensorModel, UnitTruth, kinematics
 from app.calibration import calibrate_run
-from agent.devices.interfaces import CHANNELS
+from app.contracts.channels import CHANNELS
+from app.contracts.orientation import Mount
+from app.contracts.rundir import RunDirWriter, read_run_dir
 from bench.common import print_table, write_results
 
 STEPS, SAMPLES, SAMPLE_RATE_HZ = 51, 600, 200.0

@@ -2,7 +2,7 @@
 
 Issue 4 asks for SQLite and PostgreSQL with 1, 4 and 16 stations streaming at once. The server
 is a real `wimucal serve` process (uvicorn) on loopback; the stations are synthetic agents,
-one thread each, speaking the real protocol (agent.protocol models, the `websockets` client)
+one thread each, speaking the real protocol (app.contracts.protocol models, the `websockets` client)
 without a turntable: hello, run_started, then STEPS step messages of SAMPLES x 13 channels,
 at most WINDOW unacknowledged at a time (acks come only after each step's commit). The
 messages are encoded before the clock starts, so the figures are the server's: the time from
@@ -33,9 +33,15 @@ import numpy as np  # noqa: E402
 import psycopg  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
-from agent.devices.interfaces import CHANNELS  # noqa: E402
-from agent.protocol import (PROTOCOL_VERSION, Hello, RunStarted, Samples,  # noqa: E402
-                            StepMessage, parse_server_message)
+from app.contracts.channels import CHANNELS  # noqa: E402
+from app.contracts.protocol import (  # noqa: E402
+    PROTOCOL_VERSION,
+    Hello,
+    RunStarted,
+    Samples,
+    StepMessage,
+    parse_server_message,
+)
 from app.db import make_engine, make_session_factory, upgrade_database  # noqa: E402
 from app.services import profiles, runs, stations  # noqa: E402
 from bench.common import print_table, write_results  # noqa: E402
@@ -178,7 +184,7 @@ def _stream_once(url: str, provisioned, repeat: int, steps: int, samples: int) -
     failed = [a.error for a in agents if a.error is not None]
     if failed:
         raise RuntimeError(f"{len(failed)} stations failed: {failed[0]!r}")
-    return max(a.done_at_s for a in agents) - started_s
+    return max(a.done_at_s or started_s for a in agents) - started_s
 
 
 def measure(db: str, n_stations: int, steps: int, samples: int, repeats: int) -> dict:

@@ -2,7 +2,7 @@
 
 Issue 6 item 7. One `wimucal serve` process (SQLite by default, or --database-url) on
 127.0.0.1. The stations are synthetic agents: 20 asyncio websocket clients speaking the real
-protocol (agent.protocol messages over real websockets to /agent/ws), each running its runs
+protocol (app.contracts.protocol messages over real websockets to /agent/ws), each running its runs
 as the server starts them through the REST API, one step every --step-interval-s. Twenty full
 simulators with their ptys and capture threads would need more than the two cores this bench
 is sized for, and the server's side of the link is the same either way.
@@ -34,11 +34,21 @@ from websockets.asyncio.client import connect
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from agent.protocol import (PROTOCOL_VERSION, Ack, Hello, RunFinished, RunStarted,  # noqa: E402
-                            Samples, Start, Status, StepMessage, parse_server_message)
+from app.contracts.protocol import (  # noqa: E402
+    PROTOCOL_VERSION,
+    Ack,
+    Hello,
+    RunFinished,
+    RunStarted,
+    Samples,
+    Start,
+    Status,
+    StepMessage,
+    parse_server_message,
+)
 from bench.common import print_table, write_results  # noqa: E402
-from tests.app.conftest import QUICK_RATES_DPS, quick_header, quick_step  # noqa: E402
 from tests.e2e.conftest import ServerProcess, api_client, create_station  # noqa: E402
+from tests.fixtures.run_data import QUICK_RATES_DPS, quick_header, quick_step  # noqa: E402
 
 STATUS_INTERVAL_S = 0.15     # the agent's throttled status stream (docs/agent-protocol.md)
 RUN_TIMEOUT_S = 300.0
@@ -133,7 +143,7 @@ class Watcher:
                         return
 
 
-async def probe(client: httpx.AsyncClient, paths: list[str], stop: asyncio.Event,
+async def probe(client: httpx.AsyncClient, paths: list[tuple[str, str]], stop: asyncio.Event,
                 latencies_s: dict[str, list[float]], statuses: list[int]) -> None:
     while not stop.is_set():
         for label, path in paths:

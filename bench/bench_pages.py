@@ -23,18 +23,17 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
 
 import psycopg  # noqa: E402
-from bench_api import POSTGRES_ADMIN, POSTGRES_BENCH, build, time_requests  # noqa: E402
 from fastapi.testclient import TestClient  # noqa: E402
 from sqlalchemy import update  # noqa: E402
 
-from agent.profiles import PROFILES  # noqa: E402
+from app.contracts.profiles import PROFILES  # noqa: E402
 from app.main import create_app  # noqa: E402
 from app.models import Calibration, Run  # noqa: E402
 from app.services import users  # noqa: E402
 from app.settings import Settings  # noqa: E402
+from bench.bench_api import POSTGRES_ADMIN, POSTGRES_BENCH, build, time_requests  # noqa: E402
 
 REQUESTS_PER_PAGE = 60
 RUNNING_RUNS = 4

@@ -9,8 +9,8 @@ every step file, waiting for the last samples and stopping the table. The comman
 computed from the profile's step table and the controller's own ACCL, DECL and SETTLE (read
 with PRINT), divided by the time scale.
 
-Run: .venv/bin/python -m bench run_overhead [--profiles quick gyrfine gyrtst2p] [--time-scales 10 50]
-     [--repeats 3]  → table on stdout, JSON in bench/results/run_overhead.json
+Run: .venv/bin/python -m bench run_overhead [--profiles quick gyrfine gyrtst2p]
+     [--time-scales 10 50] [--repeats 3]  → table on stdout, JSON in bench/results/run_overhead.json
 """
 from __future__ import annotations
 
@@ -27,9 +27,9 @@ sys.path.insert(0, str(ROOT))
 from agent.capture import Capture, CaptureRequest  # noqa: E402
 from agent.devices.base_station import TinyOsBaseStation  # noqa: E402
 from agent.devices.microlynx import MicroLynx  # noqa: E402
-from agent.profiles import get_profile  # noqa: E402
 from agent.sim.station import SimulatedStation  # noqa: E402
 from agent.sim.wimu import UnitTruth  # noqa: E402
+from app.contracts.profiles import get_profile  # noqa: E402
 from bench.common import print_table, write_results  # noqa: E402
 
 GOAL_OVERHEAD_PCT = 1.0

@@ -78,7 +78,7 @@ class TinyOsBaseStation:
 
     def _read_available(self) -> bytes:
         try:
-            data = self._port.read(1)  # waits up to _POLL_S for the first byte
+            data: bytes = self._port.read(1)  # waits up to _POLL_S for the first byte
             if data:
                 waiting = self._port.in_waiting
                 if waiting:
@@ -107,7 +107,7 @@ class TinyOsBaseStation:
             keep[row] = False
         self.counts.accepted += int(keep.sum())
         return [WimuSample(int(u), int(s), c)
-                for u, s, c in zip(unit_ids[keep], sequences[keep], codes[keep])]
+                for u, s, c in zip(unit_ids[keep], sequences[keep], codes[keep], strict=True)]
 
     def _payload(self, body: bytes) -> bytes | None:
         try:

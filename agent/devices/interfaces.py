@@ -61,32 +61,13 @@ class TurntableController(Protocol):
         """Release the port. Never raises."""
 
 
-# Channel order of every WIMU sample, run.json and step CSV. Kinds/units for run.json.
-CHANNELS: tuple[tuple[str, str, str], ...] = (
-    ("acc_x", "accelerometer", "g"),
-    ("acc_y", "accelerometer", "g"),
-    ("acc_z", "accelerometer", "g"),
-    ("gyro_x_440", "gyroscope", "deg/s"),
-    ("gyro_y_440", "gyroscope", "deg/s"),
-    ("gyro_z_440", "gyroscope", "deg/s"),
-    ("gyro_x_2000", "gyroscope", "deg/s"),
-    ("gyro_y_2000", "gyroscope", "deg/s"),
-    ("gyro_z_2000", "gyroscope", "deg/s"),
-    ("mag_x", "magnetometer", "gauss"),
-    ("mag_y", "magnetometer", "gauss"),
-    ("mag_z", "magnetometer", "gauss"),
-    ("temp", "temperature", "degC"),
-)
-CHANNEL_NAMES: tuple[str, ...] = tuple(name for name, _, _ in CHANNELS)
-
-
 @dataclass(frozen=True)
 class WimuSample:
     """One decoded IMU packet that passed the CRC and the range check."""
 
     unit_id: int
     sequence: int          # the WIMU's packet counter (wraps at 65536)
-    codes: np.ndarray      # int32 raw codes, one per CHANNELS entry, in that order
+    codes: np.ndarray      # int32 raw codes, one per app.contracts.channels.CHANNELS entry
 
 
 @dataclass

@@ -261,7 +261,7 @@ class MicroLynx:
     def _next_token(self, deadline_s: float) -> tuple[str, str] | None:
         """("prompt", ">"|"?") or ("line", text) from the port, or None at the deadline."""
         while True:
-            if self._rx[:1] in (b">", b"?"):
+            if bytes(self._rx[:1]) in (b">", b"?"):
                 prompt = chr(self._rx[0])
                 del self._rx[0]
                 return "prompt", prompt
@@ -292,5 +292,6 @@ class MicroLynx:
 
     def _require_port(self) -> serial.SerialBase:
         if self._port is None:
-            raise DeviceError(f"turntable controller port {self.url} is not open: call open() first")
+            raise DeviceError(f"turntable controller port {self.url} is not open: "
+                              "call open() first")
         return self._port

@@ -5,7 +5,7 @@ Frame on the wire: 0x7E, escaped(body + CRC), 0x7E. Inside, 0x7E and 0x7D travel
 body, sent low byte first. The body starts with a protocol byte (0x45 packet without ack,
 0x44 packet with ack + one token byte, 0x43 ack + token), then for packets a dispatch byte
 (0 = active message), the AM header (dest, src: big-endian uint16; length, group, type: one
-byte each) and the payload. See docs/wimu-packet.md and ../shared/design/HARDWARE.md.
+byte each) and the payload. See docs/wimu-packet.md and docs/hardware.md.
 
 Framing (`encode_frame`, `Deframer`) knows nothing of packets; `build_packet`/`parse_packet`
 know nothing of flags and escapes.

@@ -10,8 +10,10 @@ base station reader uses the vectorised `decode_payloads` + `range_reject_reason
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
-from agent.devices.interfaces import CHANNEL_NAMES, WimuSample
+from agent.devices.interfaces import WimuSample
+from app.contracts.channels import CHANNEL_NAMES
 
 # AM type of the IMU payload. Not public for the Tyndall firmware: our choice ('W').
 WIMU_AM_TYPE = 0x57
@@ -25,8 +27,9 @@ WIMU_AM_TYPE = 0x57
 TEMP_ZERO_DEGC_CODE = 0.5 / 2.5 * 4096           # 819.2 lsb at 0 degC
 TEMP_SENSITIVITY_LSB_PER_DEGC = 0.010 / 2.5 * 4096  # 16.384 lsb/degC
 TEMP_VALID_DEGC = (-40.0, 85.0)
-_TEMP_CODE_RANGE = (int(np.ceil(TEMP_ZERO_DEGC_CODE + TEMP_SENSITIVITY_LSB_PER_DEGC * TEMP_VALID_DEGC[0])),
-                    int(np.floor(TEMP_ZERO_DEGC_CODE + TEMP_SENSITIVITY_LSB_PER_DEGC * TEMP_VALID_DEGC[1])))
+_TEMP_CODE_RANGE = (
+    int(np.ceil(TEMP_ZERO_DEGC_CODE + TEMP_SENSITIVITY_LSB_PER_DEGC * TEMP_VALID_DEGC[0])),
+    int(np.floor(TEMP_ZERO_DEGC_CODE + TEMP_SENSITIVITY_LSB_PER_DEGC * TEMP_VALID_DEGC[1])))
 
 _ACC = (">i2", -512, 511)
 _GYRO = (">u2", 0, 4095)
@@ -80,14 +83,14 @@ def encode_payloads(unit_id: int, sequences: np.ndarray, codes: np.ndarray) -> b
     return records.tobytes()
 
 
-def _checked(name: str, values, lo: int, hi: int):
+def _checked(name: str, values: npt.ArrayLike, lo: int, hi: int) -> np.ndarray:
     values_arr = np.asarray(values)
     if values_arr.size and (values_arr.min() < lo or values_arr.max() > hi):
         raise PayloadError(f"{name} code outside {lo}..{hi}, the range its wire type carries")
     return values_arr
 
 
-def encode_payload(unit_id: int, seq: int, codes) -> bytes:
+def encode_payload(unit_id: int, seq: int, codes: npt.ArrayLike) -> bytes:
     """One payload: unit id, sequence number (wrapped to 16 bits), 13 codes."""
     return encode_payloads(unit_id, np.array([seq]), np.asarray(codes).reshape(1, -1))
 
@@ -121,4 +124,4 @@ def range_reject_reasons(codes: np.ndarray) -> list[tuple[int, str]]:
     bad = (codes < CODE_MIN) | (codes > CODE_MAX)
     rows = np.flatnonzero(bad.any(axis=1))
     first = bad[rows].argmax(axis=1)
-    return [(int(row), f"range:{CHANNEL_NAMES[col]}") for row, col in zip(rows, first)]
+    return [(int(row), f"range:{CHANNEL_NAMES[col]}") for row, col in zip(rows, first, strict=True)]

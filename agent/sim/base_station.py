@@ -19,10 +19,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from agent.devices import tinyos, wimu_packet
-from agent.orientation import Mount
 from agent.sim.clock import SimClock
 from agent.sim.pty import PtyDevice
 from agent.sim.wimu import SensorModel, UnitTruth, kinematics
+from app.contracts.orientation import Mount
 
 _N_CHANNELS = len(wimu_packet.CODE_MIN)
 # The second unit's packet counter runs this far ahead of ours: two units powered up apart.
@@ -122,7 +122,7 @@ class SimBaseStation:
         """Generate, fault and frame every sample due on the clock; the bytes to write."""
         last_due = math.floor(self.clock.now_s() * self.sample_rate_hz)
         first = self._next_index
-        if last_due < first:
+        if first is None or last_due < first:
             return b""
         self._next_index = last_due + 1
         index = np.arange(first, last_due + 1)
@@ -162,6 +162,8 @@ class SimBaseStation:
 
     def _other_unit_frames(self, index: np.ndarray) -> bytes:
         """The second unit's packets for the same instants: noiseless, level and still."""
+        if self.other_unit_id is None:
+            return b""
         still = np.zeros(index.size)
         omega, force, field = kinematics(self.mount, 0.0, 0.0, still, still, still)
         codes = self.model.expected_codes(omega, force, field,
@@ -181,11 +183,11 @@ class SimBaseStation:
 
     def _frames(self, index: np.ndarray, codes: np.ndarray) -> bytes:
         n = index.shape[0]
-        dropped = self._drop_rng.random(n) < self.faults.drop_p
+        dropped = np.asarray(self._drop_rng.random(n) < self.faults.drop_p)
         corrupt = self._corrupt_rng.random((n, 3))
         frames = []
-        for i, frame in zip(np.flatnonzero(~dropped),
-                            self._encode(self.truth.unit_id, index[~dropped], codes[~dropped])):
+        kept_frames = self._encode(self.truth.unit_id, index[~dropped], codes[~dropped])
+        for i, frame in zip(np.flatnonzero(~dropped), kept_frames, strict=True):
             if corrupt[i, 0] < self.faults.corrupt_p:
                 frame = _corrupt_byte(frame, corrupt[i, 1], corrupt[i, 2])
                 self.fault_counts["corrupted"] += 1

@@ -13,9 +13,9 @@ import tempfile
 import threading
 from pathlib import Path
 
-from agent.orientation import Mount, OrientationError
 from agent.sim.station import SimulatedStation
 from agent.sim.wimu import UnitTruth
+from app.contracts.orientation import Mount, OrientationError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

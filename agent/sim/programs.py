@@ -1,5 +1,7 @@
 """The controller's test programs: step tables in the MicroLYNX dialect, and their runner.
 
+The stored programs run the profiles' step tables (app.contracts.profiles).
+
 A program is `LBL name`, optionally `VM = rate` (the speed of MOVA moves), then one step per
 motion line followed by its dwell: `SLEW rate` or `MOVA angle`, then `DELAY ms`, closed by
 `END`. That is the text `LIST` prints and `PGM`/`END` entry accepts. The runner executes each
@@ -20,15 +22,9 @@ from dataclasses import dataclass
 from agent.devices.interfaces import TestState
 from agent.sim.clock import SimClock
 from agent.sim.motion import TableMotion
+from app.contracts.profiles import PROFILES, PROGRAM_MOVE_RATE_DPS, PROGRAM_VARIABLES, Profile
 
-STANDARD_GRAVITY_MPS2 = 9.80665
 NAME_PATTERN = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,7}")  # labels: up to 8 characters
-
-# User variables the stored programs declare (VAR), with their power-up values.
-STORED_VARIABLES: dict[str, float] = {
-    "RADIUS": 0.1,  # acctst: mounting radius of the accelerometer, metres
-    "GMAX": 2.5,    # acctst: top centripetal acceleration, g (ADXL345 at +-2 g saturates)
-}
 
 
 class ProgramError(ValueError):
@@ -62,56 +58,24 @@ class Program:
 ProgramSource = Callable[[Mapping[str, float]], Program]
 
 
-def _rate_program(name: str, rates_dps: list[float], dwell_s: float, zero_dwell_s: float) -> Program:
-    """A rate staircase framed by zero-rate dwells (noise and Allan-variance data)."""
-    steps = [Step("SLEW", 0.0, zero_dwell_s)]
-    steps += [Step("SLEW", float(rate), dwell_s) for rate in rates_dps]
-    steps.append(Step("SLEW", 0.0, zero_dwell_s))
-    return Program(name, tuple(steps))
-
-
-def gyrtst2p(variables: Mapping[str, float]) -> Program:
-    """The paper's gyro test: -2500..+2500 deg/s in 50 steps of 100 deg/s (0 is the frame)."""
-    rates_dps = [rate for rate in range(-2500, 2501, 100) if rate != 0]
-    return _rate_program("gyrtst2p", rates_dps, dwell_s=3.0, zero_dwell_s=10.0)
-
-
-def gyrfine(variables: Mapping[str, float]) -> Program:
-    """Fine gyro profile for the +-440 deg/s outputs: -500..+500 deg/s in 41 steps of 25."""
-    return _rate_program("gyrfine", list(range(-500, 501, 25)), dwell_s=3.0, zero_dwell_s=10.0)
-
-
-def acctst(variables: Mapping[str, float]) -> Program:
-    """Centripetal staircase at RADIUS metres: 20 steps equally spaced in g, up to GMAX g."""
-    radius_m, gmax_g = variables["RADIUS"], variables["GMAX"]
-    if not (radius_m > 0 and gmax_g > 0):
-        raise ProgramError(f"acctst needs RADIUS > 0 m and GMAX > 0 g, got {radius_m}, {gmax_g}")
-    n_steps = 20
-    rates_dps = [
-        math.degrees(math.sqrt(k / n_steps * gmax_g * STANDARD_GRAVITY_MPS2 / radius_m))
-        for k in range(1, n_steps + 1)
-    ]
-    return _rate_program("acctst", rates_dps, dwell_s=3.0, zero_dwell_s=10.0)
-
-
-def azimuth(variables: Mapping[str, float]) -> Program:
-    """The paper's Table III validation: stops at 0, 180, 0, 360, 180, 0 degrees, 2 s each."""
-    stops_deg = (0.0, 180.0, 0.0, 360.0, 180.0, 0.0)
-    return Program("azimuth", tuple(Step("MOVA", a, 2.0) for a in stops_deg), move_rate=90.0)
-
-
-def quick(variables: Mapping[str, float]) -> Program:
-    """A short profile for demos and tests."""
-    return _rate_program("quick", [-300, -200, -100, 100, 200, 300], dwell_s=1.0, zero_dwell_s=2.0)
+def _stored_program(profile: Profile) -> ProgramSource:
+    """The program the lab stores for a profile: its step table as SLEW or MOVA + DELAY."""
+    def source(variables: Mapping[str, float]) -> Program:
+        try:
+            table = profile.table(variables)
+        except ValueError as exc:
+            raise ProgramError(str(exc)) from None
+        steps = tuple(Step("SLEW", s.commanded_rate_dps, s.dwell_s) if s.stop_angle_deg is None
+                      else Step("MOVA", s.stop_angle_deg, s.dwell_s) for s in table)
+        moves = any(step.command == "MOVA" for step in steps)
+        return Program(profile.program, steps, PROGRAM_MOVE_RATE_DPS if moves else None)
+    source.__doc__ = profile.table.__doc__
+    return source
 
 
 STORED_PROGRAMS: dict[str, ProgramSource] = {
-    "gyrtst2p": gyrtst2p,
-    "gyrfine": gyrfine,
-    "acctst": acctst,
-    "azimuth": azimuth,
-    "quick": quick,
-}
+    profile.program: _stored_program(profile) for profile in PROFILES.values()}
+STORED_VARIABLES: dict[str, float] = dict(PROGRAM_VARIABLES)
 
 
 def _number(text: str, line: str) -> float:

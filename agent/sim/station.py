@@ -19,16 +19,17 @@ import tempfile
 import threading
 from pathlib import Path
 
-from agent.orientation import Mount
 from agent.sim.base_station import SimBaseStation
 from agent.sim.clock import SimClock
 from agent.sim.motion import TableMotion
 from agent.sim.pty import PtyDevice
 from agent.sim.turntable import SimTurntable
 from agent.sim.wimu import UnitTruth
+from app.contracts.orientation import Mount
 
 CONTROL_HELP = ("commands: estop on|off; stall; unplug turntable|base_station; garble on|off|P; "
-                "silence on|off; base_station silence on|off; base_station other_unit ID|off; faults [drop=P] [corrupt=P] [out_of_range=P] [glitch=P]; "
+                "silence on|off; base_station silence on|off; base_station other_unit ID|off; "
+                "faults [drop=P] [corrupt=P] [out_of_range=P] [glitch=P]; "
                 "mount ORIENTATION [radius=M]; status; help")
 _FAULT_KEYS = {"drop": "drop_p", "corrupt": "corrupt_p", "out_of_range": "out_of_range_p",
                "glitch": "glitch_p"}
@@ -75,7 +76,7 @@ class SimulatedStation:
 
     # -- life cycle ------------------------------------------------------------------------
 
-    def start(self) -> "SimulatedStation":
+    def start(self) -> SimulatedStation:
         self.turntable.start()
         self.base_station.start()
         return self
@@ -94,7 +95,7 @@ class SimulatedStation:
         self.base_station.unplug()
         self.turntable.stop()
 
-    def __enter__(self) -> "SimulatedStation":
+    def __enter__(self) -> SimulatedStation:
         return self.start()
 
     def __exit__(self, *exc_info) -> None:
@@ -146,7 +147,7 @@ class SimulatedStation:
                                      out_of_range_p=out_of_range_p, glitch_p=glitch_p)
 
     def set_mount(self, orientation: str, radius_m: float | None = None) -> None:
-        """Remount the unit: `orientation` as agent.orientation parses it, radius in metres."""
+        """Remount the unit: `orientation` as app.contracts.orientation parses it; radius, m."""
         mount = Mount.parse(orientation)
         if radius_m is not None and not radius_m >= 0:
             raise ValueError(f"radius_m must be >= 0 metres, got {radius_m!r}")

@@ -32,6 +32,7 @@ from agent.sim.programs import (
     ProgramSource,
 )
 from agent.sim.pty import PtyDevice
+from app.contracts.profiles import PROGRAM_SETTLE_S
 
 FIRMWARE_VERSION = "1.552"
 # Assumption: a 200 step/rev motor (HR-4700) at MSEL = 256 microsteps per step.
@@ -74,6 +75,11 @@ def _number(text: str) -> float:
     return value
 
 
+def _entered(program: Program) -> ProgramSource:
+    """A program typed in by PGM/END: the same whatever the variables."""
+    return lambda variables: program
+
+
 class SimTurntable:
     def __init__(
         self,
@@ -83,12 +89,13 @@ class SimTurntable:
         programs: dict[str, ProgramSource] | None = None,
         *,
         serial_number: str = "NSC1S-0001",
-        settle_s: float = 0.5,
+        settle_s: float = PROGRAM_SETTLE_S,
         status_period_s: float = 0.1,
         garble_seed: int = 0,
     ) -> None:
         if not status_period_s > 0:
-            raise ValueError(f"status_period_s must be > 0 simulated seconds, got {status_period_s!r}")
+            raise ValueError(
+                f"status_period_s must be > 0 simulated seconds, got {status_period_s!r}")
         self.pty = pty
         self.motion = motion
         self.clock = clock
@@ -98,7 +105,8 @@ class SimTurntable:
         self.garble = 0.0
         self.silent = False
         self._rng = random.Random(garble_seed)
-        self._programs = {name.lower(): source for name, source in (programs or STORED_PROGRAMS).items()}
+        self._programs = {name.lower(): source
+                          for name, source in (programs or STORED_PROGRAMS).items()}
         self._user_vars: dict[str, float] = {**STORED_VARIABLES, "SETTLE": settle_s}
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -284,12 +292,14 @@ class SimTurntable:
         if line.upper() == "PGM":
             self._builder = None  # leave program mode
             return []
+        builder = self._builder
+        assert builder is not None  # _dispatch sends lines here only in program mode
         try:
-            program = self._builder.add(line)
+            program = builder.add(line)
         except ProgramError:
             raise _CommandError(ERROR_UNACCEPTABLE_COMMAND) from None
         if program is not None:
-            self._programs[program.name.lower()] = lambda variables, p=program: p
+            self._programs[program.name.lower()] = _entered(program)
             self._builder = ProgramBuilder()
         return []
 

@@ -24,13 +24,13 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from agent.devices import wimu_packet
-from agent.devices.interfaces import CHANNEL_NAMES
-from agent.orientation import Mount
+from app.contracts.channels import CHANNEL_NAMES
+from app.contracts.orientation import Mount
+from app.contracts.units import STANDARD_GRAVITY_M_S2
 
-STANDARD_GRAVITY_M_S2 = 9.80665
 REFERENCE_TEMP_DEGC = 25.0
 
-# Datasheet figures (../shared/design/HARDWARE.md).
+# Datasheet figures (docs/hardware.md).
 ADC_FULL_SCALE_CODES = 4096
 ADC_REFERENCE_V = 2.5
 GYRO_ZERO_RATE_V = 1.35
@@ -130,7 +130,7 @@ class UnitTruth:
             f.write(self.to_json() + "\n")
 
     @classmethod
-    def from_json(cls, source: str | os.PathLike | dict) -> "UnitTruth":
+    def from_json(cls, source: str | os.PathLike | dict) -> UnitTruth:
         """From a dict (as `to_dict` gives) or the path of a truth file."""
         if isinstance(source, dict):
             data = dict(source)
@@ -148,7 +148,7 @@ class UnitTruth:
                              "writes") from exc
 
     @classmethod
-    def from_seed(cls, seed: int, serial: str | None = None) -> "UnitTruth":
+    def from_seed(cls, seed: int, serial: str | None = None) -> UnitTruth:
         """A unit with realistic spreads, reproducible from `seed`."""
         return _draw_truth(np.random.default_rng(seed), seed, serial)
 
@@ -156,7 +156,7 @@ class UnitTruth:
 def _draw_truth(rng: np.random.Generator, seed: int, serial: str | None) -> UnitTruth:
     channels: dict[str, ChannelTruth] = {}
     acc_lo, acc_hi = wimu_packet.CODE_RANGES["acc_x"]
-    for axis, noise in zip("xyz", ADXL345_NOISE_G_PER_RTHZ):
+    for axis, noise in zip("xyz", ADXL345_NOISE_G_PER_RTHZ, strict=True):
         # 0 g offset: ADXL345 typ. +-40 mg (x, y), +-80 mg (z); spreads here are assumptions.
         offset_g = rng.normal(0.0, 0.04 if axis == "z" else 0.02)
         sens = float(np.clip(ADXL345_2G_LSB_PER_G * rng.normal(1.0, 0.03),
@@ -170,7 +170,7 @@ def _draw_truth(rng: np.random.Generator, seed: int, serial: str | None) -> Unit
     # Both outputs of one gyro share its zero-rate error (in deg/s); the 4.5X stage then
     # amplifies it. Table II: 4.5X offsets 2169..2379 lsb, i.e. within about +-45 deg/s.
     zero_rate_dps = np.clip(rng.normal(0.0, 14.0, size=3), -45.0, 45.0)
-    for axis, zro in zip("xyz", zero_rate_dps):
+    for axis, zro in zip("xyz", zero_rate_dps, strict=True):
         # Table II: four of six axes within 3 % of 3.719 lsb/(deg/s), two at about 47 %.
         ratio = rng.uniform(0.46, 0.49) if rng.random() < 1 / 3 else rng.normal(1.0, 0.015)
         sens_440 = GYRO_440_LSB_PER_DPS * ratio
@@ -195,7 +195,8 @@ def _draw_truth(rng: np.random.Generator, seed: int, serial: str | None) -> Unit
             sensitivity_lsb_per_unit=sens,
             cubic_lsb_per_unit3=_cubic(rng, sens, full_scale=1.0, sd_fraction=0.001),
             noise_density_per_rthz=0.5e-3, bias_walk_lsb_per_rts=0.0,
-            temp_coeff_lsb_per_degC=0.0, adc_noise_lsb=0.0, rail_min_code=mag_lo, rail_max_code=mag_hi,
+            temp_coeff_lsb_per_degC=0.0, adc_noise_lsb=0.0, rail_min_code=mag_lo,
+            rail_max_code=mag_hi,
             overflow_code=HMC5843_OVERFLOW_CODE)
     temp_sens = wimu_packet.TEMP_SENSITIVITY_LSB_PER_DEGC * rng.normal(1.0, 0.01)
     channels["temp"] = ChannelTruth(
@@ -345,7 +346,7 @@ def kinematics(mount: Mount, radius_m: float, tilt_deg: float, angle_deg, rate_d
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(omega_unit_dps, specific_force_unit_g, field_unit_gauss), each (n, 3).
 
-    Table frame (agent.orientation): X toward the centre, Z up, Y = Z x X. The unit sits
+    Table frame (app.contracts.orientation): X toward the centre, Z up, Y = Z x X. The unit sits
     at -radius*X from the axis, so for a counter-clockwise (positive) rate it moves along
     -Y: the tangential acceleration r*dw/dt appears on -Y. Specific force = acceleration
     minus gravity: +1 g on Z for a level table, centripetal w^2 r on +X. A table tilted by

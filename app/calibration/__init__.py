@@ -5,8 +5,14 @@
     azimuth_errors(steps, stops, column, datasheet, calibrated)       Table III validation
 """
 from .apply import apply
-from .engine import (ALGORITHM_VERSION, CalibrationError, ChannelCalibration, calibrate_channel,
-                     calibrate_run, run_stimuli)
+from .engine import (
+                     ALGORITHM_VERSION,
+                     CalibrationError,
+                     ChannelCalibration,
+                     calibrate_channel,
+                     calibrate_run,
+                     run_stimuli,
+)
 from .validation import azimuth_errors
 
 __all__ = ["ALGORITHM_VERSION", "CalibrationError", "ChannelCalibration", "apply",

@@ -11,10 +11,14 @@ range_max; outside them the output is no longer linear (or saturated).
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 
 
-def apply(calibration: dict, codes: np.ndarray) -> np.ndarray:
+def apply(calibration: Mapping[str, Any], codes: np.ndarray) -> np.ndarray:
     """Codes of one channel -> physical units, with that channel's calibration dict."""
-    return ((np.asarray(codes, dtype=np.float64) - calibration["zero_offset_lsb"])
-            / calibration["sensitivity"])
+    offset_lsb = float(calibration["zero_offset_lsb"])
+    sensitivity = float(calibration["sensitivity"])
+    return (np.asarray(codes, dtype=np.float64) - offset_lsb) / sensitivity

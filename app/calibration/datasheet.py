@@ -1,4 +1,4 @@
-"""Datasheet conversion values (../shared/design/HARDWARE.md), the baseline a calibration beats.
+"""Datasheet conversion values (docs/hardware.md), the baseline a calibration beats.
 
 The gyro figures are the paper's Table II "Datasheet" row: 1.35 V zero-rate output and
 2.27 mV/(deg/s) read by a 12-bit ADC on a 2.5 V reference.

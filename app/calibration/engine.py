@@ -7,17 +7,28 @@ then the figures that compare channels (cross-axis, gain ratio of the two gyro o
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
-from agent.rundir import RunData
+from app.contracts.rundir import RunData
 
 from .datasheet import channel_axis_family, datasheet_conversion
 from .fit import LineFit, wls_line
-from .linear_range import (DEFAULT_SLOPE_THRESHOLD, LinearRange, robust_linear_range,
-                           slope_threshold_range)
-from .metrics import (Estimate, asymmetry_pct, bias_input_units, nonlinearity_pct_fs,
-                      radius_share, ratio)
+from .linear_range import (
+    DEFAULT_SLOPE_THRESHOLD,
+    LinearRange,
+    robust_linear_range,
+    slope_threshold_range,
+)
+from .metrics import (
+    Estimate,
+    asymmetry_pct,
+    bias_input_units,
+    nonlinearity_pct_fs,
+    radius_share,
+    ratio,
+)
 from .noise import allan_noise
 from .step_stats import StepStats, glitch_mask, step_statistics
 from .stimulus import STIMULUS_KIND, STIMULUS_UNIT, step_stimulus
@@ -62,29 +73,30 @@ class ChannelCalibration:
     chi2: float
     dof: int
     n_steps_used: int
-    steps_excluded: list[dict]
-    steps: list[dict]
-    bias: dict | None
-    noise: dict | None
-    radius: dict | None
+    steps_excluded: list[dict[str, Any]]
+    steps: list[dict[str, Any]]
+    bias: dict[str, Any] | None
+    noise: dict[str, Any] | None
+    radius: dict[str, Any] | None
     sample_rate_hz: float
     range_from_channel: str | None = None   # set when the range was borrowed (see below)
-    cross_axis_pct: dict | None = None
-    gain_ratio_440_2000: dict | None = None
-    model: dict = field(default_factory=lambda: dict(MODEL))
+    cross_axis_pct: dict[str, Any] | None = None
+    gain_ratio_440_2000: dict[str, Any] | None = None
+    model: dict[str, str] = field(default_factory=lambda: dict(MODEL))
     algorithm_version: str = ALGORITHM_VERSION
 
     @property
     def sensitivity_estimate(self) -> Estimate:
         return Estimate(self.sensitivity, self.sensitivity_stderr)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
         data["sensitivity_unit"] = f"lsb/({self.unit})"
-        return _json_safe(data)
+        safe: dict[str, Any] = _json_safe(data)
+        return safe
 
 
-def _json_safe(value):
+def _json_safe(value: Any) -> Any:
     """NaN and inf are not JSON: they become null."""
     if isinstance(value, dict):
         return {k: _json_safe(v) for k, v in value.items()}
@@ -139,18 +151,19 @@ def zero_dwell(x: np.ndarray, codes: list[np.ndarray], in_range: np.ndarray) -> 
     smallest = min(abs(x[i]) for i in candidates)
     at_zero = [i for i in candidates if abs(x[i]) <= smallest + 1e-9]
     longest = max(at_zero, key=lambda i: codes[i].size)
-    return codes[longest][~glitch_mask(codes[longest])]
+    clean: np.ndarray = codes[longest][~glitch_mask(codes[longest])]
+    return clean
 
 
 def step_table(run: RunData, x: np.ndarray, sources: list[str], stats: list[StepStats],
-               fit: LineFit, linear: LinearRange) -> list[dict]:
+               fit: LineFit, linear: LinearRange) -> list[dict[str, Any]]:
     residual = np.array([s.mean_lsb for s in stats]) - fit.predict(x)
     return [{"index": step.index, "stimulus": float(x[i]), "stimulus_source": sources[i],
              "mean_lsb": s.mean_lsb,
              "std_lsb": s.std_lsb, "stderr_lsb": s.stderr_lsb, "n": s.n, "glitches": s.glitches,
              "saturated": s.saturated, "residual_lsb": float(residual[i]),
              "used": bool(linear.in_range[i]), "excluded_reason": linear.excluded.get(i)}
-            for i, (step, s) in enumerate(zip(run.steps, stats))]
+            for i, (step, s) in enumerate(zip(run.steps, stats, strict=True))]
 
 
 def borrowed_range(stats: list[StepStats], reference: ChannelCalibration) -> LinearRange:
@@ -225,7 +238,8 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
         chi2=fit.chi2, dof=fit.dof, n_steps_used=int(used.sum()),
         steps_excluded=[{"index": run.steps[i].index, "reason": reason}
                         for i, reason in sorted(linear.excluded.items())],
-        steps=step_table(run, x, sources, stats, fit, linear), bias=bias, noise=noise, radius=radius,
+        steps=step_table(run, x, sources, stats, fit, linear), bias=bias, noise=noise,
+        radius=radius,
         sample_rate_hz=sample_rate_hz,
         range_from_channel=range_of.channel if range_of is not None else None)
 
@@ -233,10 +247,13 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
 def aligned_axis(run: RunData, calibrations: list[ChannelCalibration], family: str) -> str:
     """The header's aligned axis, else the axis of the family's largest response."""
     axis = run.header.get("aligned_axis")
-    if axis in ("x", "y", "z"):
+    if isinstance(axis, str) and axis in ("x", "y", "z"):
         return axis
     members = [c for c in calibrations if channel_axis_family(c.channel)[1] == family]
-    return channel_axis_family(max(members, key=lambda c: abs(c.sensitivity)).channel)[0]
+    largest = channel_axis_family(max(members, key=lambda c: abs(c.sensitivity)).channel)[0]
+    if largest is None:
+        raise CalibrationError(f"channel family {family!r} names no axis")
+    return largest
 
 
 def compare_channels(run: RunData, calibrations: list[ChannelCalibration]) -> None:
@@ -295,7 +312,8 @@ def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | No
     calibrations, unresolved = [], {}
     for name in channels:
         try:
-            calibrations.append(calibrate_channel(run, name, x, sources, method=method, threshold=threshold,
+            calibrations.append(calibrate_channel(run, name, x, sources, method=method,
+                                                  threshold=threshold,
                                                   radius_tolerance_m=radius_tolerance_m))
         except CalibrationError as exc:
             unresolved[name] = exc
@@ -308,7 +326,8 @@ def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | No
         reference = next((c for c in members if channel_axis_family(c.channel)[0] == axis), None)
         if reference is None:
             raise error
-        calibrations.append(calibrate_channel(run, name, x, sources, method=method, threshold=threshold,
+        calibrations.append(calibrate_channel(run, name, x, sources, method=method,
+                                              threshold=threshold,
                                               radius_tolerance_m=radius_tolerance_m,
                                               range_of=reference))
     order = {name: i for i, name in enumerate(channels)}

@@ -33,7 +33,7 @@ class LineFit:
         """Variance of the fitted line at x (not of a new measurement there)."""
         x = np.asarray(x, dtype=np.float64)
         c = self.covariance
-        return c[0, 0] + 2 * x * c[0, 1] + x * x * c[1, 1]
+        return np.asarray(c[0, 0] + 2 * x * c[0, 1] + x * x * c[1, 1], dtype=np.float64)
 
 
 def wls_line(x: np.ndarray, y: np.ndarray, sigma: np.ndarray) -> LineFit:

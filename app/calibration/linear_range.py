@@ -53,8 +53,9 @@ def _zero_core(order: list[int], x: np.ndarray) -> list[int]:
 
 def _on_line(fit: LineFit, x: float, y: float, sigma: float, z_sigma: float,
              allowance_lsb: float) -> bool:
-    tolerance = z_sigma * np.sqrt(sigma ** 2 + fit.prediction_variance(x)) + allowance_lsb
-    return abs(y - fit.predict(x)) <= tolerance
+    at = np.array([x])
+    tolerance = z_sigma * np.sqrt(sigma ** 2 + fit.prediction_variance(at)[0]) + allowance_lsb
+    return bool(abs(y - fit.predict(at)[0]) <= tolerance)
 
 
 def robust_linear_range(x: np.ndarray, y: np.ndarray, sigma: np.ndarray, saturated: np.ndarray,
@@ -93,8 +94,8 @@ def robust_linear_range(x: np.ndarray, y: np.ndarray, sigma: np.ndarray, saturat
                 continue
             after = k + direction
             if (0 <= after < len(order) and not saturated[order[after]]
-                    and _on_line(fit, x[order[after]], y[order[after]], sigma[order[after]], z_sigma,
-                                 allowance_lsb)):
+                    and _on_line(fit, x[order[after]], y[order[after]], sigma[order[after]],
+                                 z_sigma, allowance_lsb)):
                 residual = y[step] - fit.predict(x[step])
                 result.excluded[step] = f"off the line: residual {residual:+.3g} lsb"
                 members.add(order[after])
@@ -109,7 +110,9 @@ def robust_linear_range(x: np.ndarray, y: np.ndarray, sigma: np.ndarray, saturat
     return result
 
 
-def _extend_against_final_line(order, members, x, y, sigma, saturated, z_sigma, allowance_lsb):
+def _extend_against_final_line(order: list[int], members: set[int], x: np.ndarray,
+                               y: np.ndarray, sigma: np.ndarray, saturated: np.ndarray,
+                               z_sigma: float, allowance_lsb: float) -> None:
     """Growth judged each step against the line known then; re-test the first step past each
     end against the whole range's line, so the ends do not depend on the order of growth."""
     grown = True

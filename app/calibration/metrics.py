@@ -1,7 +1,8 @@
-"""Figures of merit of a fitted line (definitions in ARCHITECTURE.md "Calibration definitions")."""
+"""Figures of merit of a fitted line (definitions in docs/architecture.md)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,8 @@ def ratio(numerator: Estimate, denominator: Estimate) -> Estimate:
     return Estimate(float(value), float(abs(value) * rel))
 
 
-def bias_input_units(offset: Estimate, sensitivity: Estimate, nominal_offset_lsb: float) -> Estimate:
+def bias_input_units(offset: Estimate, sensitivity: Estimate,
+                     nominal_offset_lsb: float) -> Estimate:
     """The zero-input error, in input units, of a unit read with the nominal zero code."""
     value = (offset.value - nominal_offset_lsb) / sensitivity.value
     rel_sens = sensitivity.stderr / sensitivity.value
@@ -59,7 +61,8 @@ def bias_input_units(offset: Estimate, sensitivity: Estimate, nominal_offset_lsb
     return Estimate(float(value), float(abs(stderr)))
 
 
-def radius_share(sensitivity: Estimate, radius_m: float, radius_tolerance_m: float) -> dict:
+def radius_share(sensitivity: Estimate, radius_m: float,
+                 radius_tolerance_m: float) -> dict[str, Any]:
     """Share of the sensitivity variance that a radius error brings.
 
     x is proportional to r, so a radius error dr scales the fitted sensitivity by dr / r.
@@ -69,4 +72,5 @@ def radius_share(sensitivity: Estimate, radius_m: float, radius_tolerance_m: flo
     return {"radius_m": radius_m, "radius_tolerance_m": radius_tolerance_m,
             "sensitivity_stderr_from_radius": float(radius_stderr),
             "sensitivity_stderr_total": float(total),
-            "radius_share_of_variance": float(radius_stderr ** 2 / total ** 2) if total > 0 else 0.0}
+            "radius_share_of_variance": (float(radius_stderr ** 2 / total ** 2)
+                                         if total > 0 else 0.0)}

@@ -8,6 +8,8 @@ figure is an upper bound and `bias_instability_bounded_by_dwell` says so.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import allantools
 import numpy as np
 
@@ -15,7 +17,7 @@ import numpy as np
 FLICKER_FLOOR = 0.664
 
 
-def allan_noise(rate: np.ndarray, sample_rate_hz: float, unit: str) -> dict | None:
+def allan_noise(rate: np.ndarray, sample_rate_hz: float, unit: str) -> dict[str, Any] | None:
     """Noise figures of one channel's dwell already converted to input units (e.g. deg/s)."""
     rate = np.asarray(rate, dtype=np.float64)
     if rate.size < 8:

@@ -61,7 +61,7 @@ def glitch_mask(codes: np.ndarray) -> np.ndarray:
     return distance > GLITCH_MADS * scale
 
 
-def rounding_error_lsb(std_lsb) -> np.ndarray:
+def rounding_error_lsb(std_lsb: float | np.ndarray) -> np.ndarray:
     """RMS error that rounding to integer codes leaves in a step mean, however many samples.
 
     Noise of sigma before the ADC dithers the rounding: the mean's bias is a periodic function
@@ -74,7 +74,7 @@ def rounding_error_lsb(std_lsb) -> np.ndarray:
     sigma2 = np.maximum(np.asarray(std_lsb, dtype=np.float64) ** 2 - 1 / 12, 0.0)[..., None]
     k = np.arange(1, ROUNDING_HARMONICS + 1)
     terms = np.exp(-4 * np.pi ** 2 * k ** 2 * sigma2) / (2 * np.pi ** 2 * k ** 2)
-    return np.sqrt(terms.sum(axis=-1))
+    return np.asarray(np.sqrt(terms.sum(axis=-1)), dtype=np.float64)
 
 
 def pinned_steps(clean: list[np.ndarray]) -> list[bool]:
@@ -86,10 +86,10 @@ def pinned_steps(clean: list[np.ndarray]) -> list[bool]:
     if max(c.max() for c in nonempty) - min(c.min() for c in nonempty) < RAIL_MIN_TRAVEL_LSB:
         return pinned
     for rail in (min(c.min() for c in nonempty), max(c.max() for c in nonempty)):
-        on_rail = [c.size > 0 and np.count_nonzero(c == rail) >= PINNED_FRACTION * c.size
+        on_rail = [bool(c.size > 0 and np.count_nonzero(c == rail) >= PINNED_FRACTION * c.size)
                    for c in clean]
         if sum(on_rail) >= PINNED_STEPS:
-            pinned = [p or r for p, r in zip(pinned, on_rail)]
+            pinned = [p or r for p, r in zip(pinned, on_rail, strict=True)]
     return pinned
 
 
@@ -101,7 +101,8 @@ def step_statistics(codes_per_step: list[np.ndarray]) -> list[StepStats]:
     The standard error adds the rounding error of the mean to the white-noise std / sqrt(n).
     """
     masks = [glitch_mask(c) for c in codes_per_step]
-    clean = [np.asarray(c, dtype=np.float64)[~m] for c, m in zip(codes_per_step, masks)]
+    clean = [np.asarray(c, dtype=np.float64)[~m]
+             for c, m in zip(codes_per_step, masks, strict=True)]
     n = np.array([c.size for c in clean])
     std = np.array([c.std(ddof=1) if c.size > 1 else np.nan for c in clean])
     pinned = pinned_steps(clean)

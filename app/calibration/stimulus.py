@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-STANDARD_GRAVITY_M_PER_S2 = 9.80665
+from app.contracts.units import STANDARD_GRAVITY_M_S2
+
 # Reports within 0.1 deg/s + 0.05 % of the command confirm it (status ripple and resolution
 # are a few hundredths of a deg/s; a table 0.1 % off its command fails the check at 300 deg/s).
 RATE_AGREEMENT_DPS = 0.1
@@ -38,7 +39,7 @@ def dwell_rate_dps(table_rate_dps: np.ndarray, commanded_rate_dps: float) -> tup
 
 
 def centripetal_g(rate_dps: float, radius_m: float, centripetal_sign: int) -> float:
-    return float(centripetal_sign * np.deg2rad(rate_dps) ** 2 * radius_m / STANDARD_GRAVITY_M_PER_S2)
+    return float(centripetal_sign * np.deg2rad(rate_dps) ** 2 * radius_m / STANDARD_GRAVITY_M_S2)
 
 
 def step_stimulus(table_rate_dps: np.ndarray, commanded_rate_dps: float, stimulus: str,
@@ -49,5 +50,7 @@ def step_stimulus(table_rate_dps: np.ndarray, commanded_rate_dps: float, stimulu
     if stimulus == "rate":
         return rate_dps, source
     if stimulus == "centripetal":
+        if radius_m is None or centripetal_sign is None:
+            raise ValueError("a centripetal step needs radius_m and centripetal_sign")
         return centripetal_g(rate_dps, radius_m, centripetal_sign), source
     raise ValueError(f"stimulus {stimulus!r}: the engine calibrates 'rate' or 'centripetal' runs")

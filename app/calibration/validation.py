@@ -7,9 +7,11 @@ with the datasheet conversion and once with the calibrated one.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from agent.rundir import StepData
+from app.contracts.rundir import StepData
 
 # A spike is a lone sample this many robust sigmas off the line through its two neighbours.
 # Whole-step median rules do not fit here (the rate ramps within a step), and neither does
@@ -45,7 +47,7 @@ def integrated_angle_deg(t_s: np.ndarray, codes: np.ndarray, zero_offset_lsb: fl
 
 def azimuth_errors(steps: list[StepData], stop_angles_deg: list[float], column: int,
                    datasheet: tuple[float, float], calibrated: tuple[float, float],
-                   axis_sign: int = 1) -> list[dict]:
+                   axis_sign: int = 1) -> list[dict[str, Any]]:
     """Angle error at each stop for two conversions, each (zero_offset_lsb, sensitivity)."""
     t_s = np.concatenate([s.t_s for s in steps])
     codes = np.concatenate([s.codes[:, column] for s in steps])
@@ -55,7 +57,7 @@ def azimuth_errors(steps: list[StepData], stop_angles_deg: list[float], column: 
         angle = integrated_angle_deg(t_s, codes, *conversion, axis_sign)
         angles[name] = stop_angles_deg[0] + angle - angle[ends[0]]
     rows = []
-    for step, stop_deg, end in zip(steps, stop_angles_deg, ends):
+    for step, stop_deg, end in zip(steps, stop_angles_deg, ends, strict=True):
         row = {"index": step.index, "stop_angle_deg": stop_deg}
         for name, angle in angles.items():
             row[f"{name}_deg"] = float(angle[end])

@@ -42,7 +42,7 @@ def figure_json(figure: go.Figure) -> Markup:
 def staircase_points(steps: list[dict], key: str) -> tuple[list[float], list[float]]:
     """(time s, value) corners of the nominal staircase of `key` (a rate or a stop angle)."""
     times_s, values, t_s = [0.0], [0.0], 0.0
-    for step, duration_s in zip(steps, step_durations_s(steps)):
+    for step, duration_s in zip(steps, step_durations_s(steps), strict=True):
         t_s += duration_s - step["dwell_s"]
         times_s.append(t_s)
         values.append(step[key])
@@ -148,7 +148,7 @@ def _stimulus_title(result: dict) -> str:
     unit = result.get("unit", "")
     return {"rate": f"table rate (stimulus, {unit})",
             "centripetal": f"centripetal acceleration (stimulus, {unit})"}.get(
-                result.get("stimulus"), f"stimulus ({unit})")
+                str(result.get("stimulus")), f"stimulus ({unit})")
 
 
 def response_curve(result: dict) -> go.Figure:
@@ -173,7 +173,7 @@ def response_curve(result: dict) -> go.Figure:
             text=[f"step {s['index']}: {s.get('excluded_reason') or 'excluded'}"
                   for s in excluded], hovertemplate="%{text}<extra></extra>")
     offset, sensitivity = result.get("zero_offset_lsb"), result.get("sensitivity")
-    if None not in (low, high, offset, sensitivity):
+    if low is not None and high is not None and offset is not None and sensitivity is not None:
         figure.add_scatter(x=[low, high], y=[offset + sensitivity * low,
                                              offset + sensitivity * high],
                            mode="lines", name="weighted least-squares fit",

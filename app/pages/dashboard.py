@@ -3,7 +3,7 @@ runs in progress with progress and time remaining, and the latest results."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import func, select
@@ -78,8 +78,8 @@ def _elapsed_s(run: Run) -> float | None:
     if run.started_at is None:
         return None
     started = run.started_at if run.started_at.tzinfo else \
-        run.started_at.replace(tzinfo=timezone.utc)
-    return (datetime.now(timezone.utc) - started).total_seconds()
+        run.started_at.replace(tzinfo=UTC)
+    return (datetime.now(UTC) - started).total_seconds()
 
 
 def progress_of(run: Run, status: dict[str, Any] | None, steps_stored: int) -> Progress:

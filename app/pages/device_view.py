@@ -8,8 +8,14 @@ from sqlalchemy.orm import Session
 
 from app.models import Device, Run
 from app.pages import charts
-from app.pages.outcomes import (JudgedCalibration, display_order, judge_calibration,
-                                latest_versions, role, run_outcome)
+from app.pages.outcomes import (
+    JudgedCalibration,
+    display_order,
+    judge_calibration,
+    latest_versions,
+    role,
+    run_outcome,
+)
 from app.services import NotFound, calibrations, devices
 from app.services.limits import LimitSet, load_limits
 

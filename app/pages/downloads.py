@@ -14,8 +14,8 @@ from pathlib import Path
 
 from sqlalchemy.orm import Session
 
-from agent.rundir import RunData
 from app.analyze import calibration_document, report_markdown, response_html
+from app.contracts.rundir import RunData
 from app.models import Calibration
 from app.pages.outcomes import judge_calibration
 from app.services import NotFound, runs
@@ -38,7 +38,8 @@ class Download:
     body: str
 
 
-def _version_set(session: Session, run_id: int, version: int | None) -> tuple[int, list[Calibration]]:
+def _version_set(session: Session, run_id: int,
+                 version: int | None) -> tuple[int, list[Calibration]]:
     run = runs.get_run(session, run_id)
     versions = sorted({c.version for c in run.calibrations})
     if not versions:

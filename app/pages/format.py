@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 MISSING = "\u2014"  # an em dash: visibly "no value", never mistaken for zero
 # Uncertainties are quoted to two significant figures, and the value to the same decimal place.
@@ -39,8 +39,8 @@ def when(moment: datetime | None) -> str:
     if moment is None:
         return MISSING
     if moment.tzinfo is None:  # SQLite hands back naive datetimes; they were stored in UTC
-        moment = moment.replace(tzinfo=timezone.utc)
-    return moment.astimezone(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        moment = moment.replace(tzinfo=UTC)
+    return moment.astimezone(UTC).strftime("%Y-%m-%d %H:%M UTC")
 
 
 def duration(seconds: float | None) -> str:

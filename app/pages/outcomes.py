@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agent.devices.interfaces import CHANNEL_NAMES
+from app.contracts.channels import CHANNEL_NAMES
 from app.models import Calibration, Run
 from app.services.limits import ALIGNED, NO_LIMIT, QUANTITIES, LimitSet, worst
 

@@ -1,30 +1,28 @@
 """How far a run is, and how long it has left, from its profile's step table.
 
 A step takes its ramp (|change of rate| / the table's acceleration), the controller's settle
-time, then its dwell. The acceleration and settle time are the station's own configuration,
-which the server does not know; the figures below are the controller's defaults. The estimate
-of what is left is scaled by how fast the run has actually gone, so a slower table, or a
-simulated one at a time-scale, still gets an honest figure once a step has completed.
+time, then its dwell; the acceleration, settle time and move speed are what the stored programs
+set (app.contracts.profiles). The estimate of what is left is scaled by how fast the run has
+actually gone, so a slower table, or a simulated one at a time-scale, still gets an honest
+figure once a step has completed.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-ASSUMED_ACCEL_DPS2 = 1000.0   # the MicroLYNX ACCL our stations use (agent/sim/motion.py)
-ASSUMED_SETTLE_S = 0.5        # the stored programs' SETTLE (agent/sim/turntable.py)
-AZIMUTH_SLEW_DPS = 90.0       # the azimuth program's VM: its moves are position moves
+from app.contracts.profiles import PROGRAM_ACCEL_DPS2, PROGRAM_MOVE_RATE_DPS, PROGRAM_SETTLE_S
 
 
 def step_durations_s(steps: list[dict]) -> list[float]:
     durations, rate_dps, angle_deg = [], 0.0, 0.0
     for step in steps:
         if step.get("stop_angle_deg") is not None:  # a position move, then a pause
-            move_s = abs(step["stop_angle_deg"] - angle_deg) / AZIMUTH_SLEW_DPS
+            move_s = abs(step["stop_angle_deg"] - angle_deg) / PROGRAM_MOVE_RATE_DPS
             angle_deg = step["stop_angle_deg"]
-            durations.append(move_s + ASSUMED_SETTLE_S + step["dwell_s"])
+            durations.append(move_s + PROGRAM_SETTLE_S + step["dwell_s"])
             continue
-        ramp_s = abs(step["commanded_rate_dps"] - rate_dps) / ASSUMED_ACCEL_DPS2
-        durations.append(ramp_s + ASSUMED_SETTLE_S + step["dwell_s"])
+        ramp_s = abs(step["commanded_rate_dps"] - rate_dps) / PROGRAM_ACCEL_DPS2
+        durations.append(ramp_s + PROGRAM_SETTLE_S + step["dwell_s"])
         rate_dps = step["commanded_rate_dps"]
     return durations
 

@@ -8,13 +8,19 @@ from markupsafe import Markup
 from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
-from agent.orientation import Mount, OrientationError
 from app.calibration.datasheet import datasheet_conversion
+from app.contracts.orientation import Mount, OrientationError
 from app.models import RUN_FINISHED, AcceptanceLimit, Run, Step
 from app.pages import charts
 from app.pages.dashboard import Light, progress_of, status_lights
-from app.pages.outcomes import (JudgedCalibration, display_order, judge_calibration,
-                                latest_versions, role, run_outcome)
+from app.pages.outcomes import (
+    JudgedCalibration,
+    display_order,
+    judge_calibration,
+    latest_versions,
+    role,
+    run_outcome,
+)
 from app.pages.progress import Progress
 from app.services import runs
 from app.services.limits import LimitSet, load_limits

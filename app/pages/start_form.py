@@ -13,7 +13,7 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from agent.orientation import Mount, OrientationError
+from app.contracts.orientation import Mount, OrientationError
 from app.models import RUN_KINDS
 from app.services import NotFound, ServiceError, devices, profiles, stations
 

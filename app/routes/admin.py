@@ -10,14 +10,24 @@ from datetime import datetime
 from fastapi import APIRouter, Query, status
 
 from app.deps import AdminUser, HubDep, SessionDep
+from app.routes.api_errors import Responses
 from app.schemas import Message, StationPublic
-from app.schemas_auth import (AuditEventPublic, StationCreate, StationCreated, TokenCreate,
-                              TokenCreated, TokenPublic, UserCreate, UserPublic, UserUpdate)
+from app.schemas_auth import (
+    AuditEventPublic,
+    StationCreate,
+    StationCreated,
+    TokenCreate,
+    TokenCreated,
+    TokenPublic,
+    UserCreate,
+    UserPublic,
+    UserUpdate,
+)
 from app.services import audit, revocations, stations, tokens, users
 
 router = APIRouter(tags=["admin"])
-NOT_FOUND = {404: {"model": Message}}
-CONFLICT = {409: {"model": Message, "description": "The name is taken."}}
+NOT_FOUND: Responses = {404: {"model": Message}}
+CONFLICT: Responses = {409: {"model": Message, "description": "The name is taken."}}
 
 
 @router.get("/users", response_model=list[UserPublic])

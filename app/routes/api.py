@@ -3,13 +3,21 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.routes import (admin, api_calibrations, api_catalog, api_devices, api_export,
-                        api_imports, api_runs, auth)
-from app.routes.api_errors import MAX_BODY_BYTES, REFUSED_BODY_RESPONSES
+from app.routes import (
+    admin,
+    api_calibrations,
+    api_catalog,
+    api_devices,
+    api_export,
+    api_imports,
+    api_runs,
+    auth,
+)
+from app.routes.api_errors import MAX_BODY_BYTES, REFUSED_BODY_RESPONSES, Responses
 from app.schemas import Message
 
 # Every route needs a login or a token (app/deps.py); say so once for all of them.
-AUTH_RESPONSES = {
+AUTH_RESPONSES: Responses = {
     401: {"model": Message, "description": "Not logged in, or an unknown or revoked token; "
           "WWW-Authenticate names the schemes."},
     403: {"model": Message, "description": "Logged in, but the role, the token's scope or "

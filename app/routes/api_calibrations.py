@@ -5,8 +5,14 @@ from fastapi import APIRouter, status
 
 from app.deps import QaUser, Reader, SessionDep
 from app.routes.api_params import RecordId
-from app.schemas import (CalibrationDetail, CalibrationPublic, Message, Reanalyse,
-                         ReviewCreate, ReviewPublic)
+from app.schemas import (
+    CalibrationDetail,
+    CalibrationPublic,
+    Message,
+    Reanalyse,
+    ReviewCreate,
+    ReviewPublic,
+)
 from app.services import calibrations
 
 router = APIRouter(tags=["calibrations"])

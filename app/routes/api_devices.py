@@ -4,12 +4,13 @@ from __future__ import annotations
 from fastapi import APIRouter, Query
 
 from app.deps import Reader, SessionDep
+from app.routes.api_errors import Responses
 from app.routes.api_params import Offset
 from app.schemas import DeviceCalibration, DeviceHistory, DevicePublic, Message
 from app.services import calibrations, devices
 
 router = APIRouter(prefix="/devices", tags=["devices"])
-NOT_FOUND = {404: {"model": Message, "description": "No device with that serial."}}
+NOT_FOUND: Responses = {404: {"model": Message, "description": "No device with that serial."}}
 
 
 @router.get("", response_model=list[DevicePublic])

@@ -4,11 +4,12 @@ and its terse 400 says what was expected, so a client reads every refusal the sa
 Pages keep FastAPI's defaults."""
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import Request
-from fastapi.exception_handlers import (http_exception_handler,
-                                        request_validation_exception_handler)
+from fastapi.exception_handlers import http_exception_handler, request_validation_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
 
 from app.schemas import Message
@@ -18,7 +19,10 @@ VALUE_CHARS_SHOWN = 60
 # A JSON body of the API is a few hundred bytes; the import's archive has its own limit.
 MAX_BODY_BYTES = 1024 * 1024
 
-REFUSED_BODY_RESPONSES = {
+# FastAPI's `responses=` of a route: status -> OpenAPI response (model, description, ...).
+Responses = dict[int | str, dict[str, Any]]
+
+REFUSED_BODY_RESPONSES: Responses = {
     400: {"model": Message, "description": "The body cannot be parsed (not UTF-8 JSON, or "
           "a broken multipart form)."},
     413: {"description": "The body is larger than the route accepts (1 MiB; an import's "
@@ -46,14 +50,14 @@ def describe(exc: RequestValidationError) -> str:
     return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
 
 
-async def http_error(request: Request, exc: HTTPException) -> JSONResponse:
+async def http_error(request: Request, exc: HTTPException) -> Response:
     reworded = REWORDED.get((exc.status_code, exc.detail))
     if reworded is None or not request.url.path.startswith("/api/"):
         return await http_exception_handler(request, exc)
     return JSONResponse(status_code=exc.status_code, content={"detail": reworded})
 
 
-async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+async def validation_error(request: Request, exc: RequestValidationError) -> Response:
     if not request.url.path.startswith("/api/"):
         return await request_validation_exception_handler(request, exc)
     return JSONResponse(status_code=422, content={"detail": describe(exc)})

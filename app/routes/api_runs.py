@@ -4,19 +4,21 @@ from __future__ import annotations
 from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import PlainTextResponse
 
-from agent.rundir import format_step_csv
+from app.contracts.rundir import format_step_csv
 from app.deps import HubDep, OperatorUser, Reader, SessionDep
+from app.routes.api_errors import Responses
 from app.routes.api_params import Offset, RecordId, StepIndex
 from app.schemas import Message, RunAbort, RunCreate, RunDetail, RunPublic, RunStatus, StepPublic
 from app.services import run_control, runs
 
 router = APIRouter(prefix="/runs", tags=["runs"])
-NOT_FOUND = {404: {"model": Message, "description": "No such run (or step)."}}
+NOT_FOUND: Responses = {404: {"model": Message, "description": "No such run (or step)."}}
 
 
 @router.get("", response_model=list[RunPublic], responses={
     404: {"model": Message, "description": "The station or device filter names none."}})
-def read_runs(session: SessionDep, _reader: Reader, run_status: RunStatus | None = Query(None, alias="status"),
+def read_runs(session: SessionDep, _reader: Reader,
+              run_status: RunStatus | None = Query(None, alias="status"),
               station: str | None = None, device_serial: str | None = None,
               limit: int = Query(100, ge=1, le=1000), offset: Offset = 0) -> list:
     """Runs, newest first, optionally filtered."""

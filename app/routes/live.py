@@ -10,10 +10,11 @@ the live charts, small JSON "trace" events that static/js/wimucal.js appends to 
   re-rendered on any station event, at most every DASHBOARD_MIN_INTERVAL_S.
 
 Every stream needs a login (without one it is a 401: EventSource then stops, where a redirect
-would make it retry against the login page). Every stream ends after STREAM_MAX_S; EventSource then reconnects (after `retry`) and is sent
-the state afresh. That also picks up stations registered since, and keeps a server that is
-shutting down from waiting on an open page. A page reloaded, or reconnecting after a server
-restart, is therefore brought up to date from the database and the hub's latest snapshot.
+would make it retry against the login page). Every stream ends after STREAM_MAX_S; EventSource
+then reconnects (after `retry`) and is sent the state afresh. That also picks up stations
+registered since, and keeps a server that is shutting down from waiting on an open page. A page
+reloaded, or reconnecting after a server restart, is therefore brought up to date from the
+database and the hub's latest snapshot.
 """
 from __future__ import annotations
 
@@ -66,10 +67,10 @@ class _Subscriptions:
         """(tag, event), (tag, None) when that source ended, or None on timeout."""
         try:
             return await asyncio.wait_for(self.queue.get(), timeout_s)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             return None
 
-    async def __aenter__(self) -> "_Subscriptions":
+    async def __aenter__(self) -> _Subscriptions:
         return self
 
     async def __aexit__(self, *_exc) -> None:
@@ -95,8 +96,16 @@ class _RunStream:
         self.channels: list[str] = []
         self.steps_stored = 0
 
+    @property
+    def loaded_run(self) -> Run:
+        """The run, once `load` has read it."""
+        if self.run is None:
+            raise RuntimeError("the run's stream was used before load()")
+        return self.run
+
     def _online(self) -> bool:
-        return self.hub is not None and self.run.station.name in self.hub.online_stations()
+        return (self.hub is not None
+                and self.loaded_run.station.name in self.hub.online_stations())
 
     def load(self) -> list[str]:
         """Read the run from the database: the status and steps fragments as they stand, and
@@ -128,7 +137,7 @@ class _RunStream:
         return events
 
     def status_event(self, status: dict | None) -> str:
-        state = run_view.live_state(self.run, self._online(), status, self.steps_stored)
+        state = run_view.live_state(self.loaded_run, self._online(), status, self.steps_stored)
         return sse("status", render_fragment("_partials/run_status.html",
                                              request=self.request, state=state))
 
@@ -166,11 +175,11 @@ async def _run_events(request: Request, run_id: int,
         except NotFound:
             yield sse("final", f"<p class='banner fail'>No run with id {run_id}.</p>")
             return
-        for event in initial:
-            yield event
-        if stream.run.status in RUN_FINISHED:
-            for event in await anyio.to_thread.run_sync(stream.final_events):
-                yield event
+        for piece in initial:
+            yield piece
+        if stream.loaded_run.status in RUN_FINISHED:
+            for piece in await anyio.to_thread.run_sync(stream.final_events):
+                yield piece
             return
         while (left_s := deadline_s - time.monotonic()) > 0:
             item = await subscriptions.next(min(KEEPALIVE_S, left_s))
@@ -179,7 +188,7 @@ async def _run_events(request: Request, run_id: int,
                 continue
             _tag, event = item
             kind = event["type"] if event else "overflow"
-            if kind in ("snapshot", "status"):
+            if event is not None and kind in ("snapshot", "status"):
                 status = event.get("status") if kind == "snapshot" else event
                 if status:
                     yield stream.status_event(status)

@@ -2,9 +2,13 @@
 (who started, aborted, re-analysed, reviewed and exported what, and when)."""
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from fastapi import APIRouter, Query, Request
+from sqlalchemy.orm import Session
 
 from app.deps import AdminUser, HubDep, SessionDep
+from app.models import ApiToken, Station
 from app.pages.templating import render, see_other
 from app.services import NotFound, audit, revocations, stations, tokens, users
 
@@ -31,7 +35,8 @@ def view_admin(request: Request, session: SessionDep, hub: HubDep, _admin: Admin
 
 
 # What the page may revoke: the URL's kind -> the service that revokes and audits it.
-REVOCABLE = {"stations": revocations.revoke_station, "tokens": revocations.revoke_token}
+REVOCABLE: dict[str, Callable[[Session, str, str], Station | ApiToken]] = {
+    "stations": revocations.revoke_station, "tokens": revocations.revoke_token}
 
 
 @router.post("/{kind}/{name}/revoke")

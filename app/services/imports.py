@@ -4,14 +4,13 @@ The archive holds the documented layout (docs/run-directory.md) and nothing else
 and the step files it names, at the top of the archive or inside one folder. Each member is
 checked before a byte is written (a plain relative name, a regular file, no duplicates), the
 archive's size and member count are bounded, and the directory is then read by
-agent/rundir.py's reader, the same one `wimucal analyze` uses. The run is stored through the
+app/contracts/rundir.py's reader, the same one `wimucal analyze` uses. The run is stored through the
 run services in the caller's transaction, so a refused archive stores nothing
 (docs/import.md).
 """
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import re
 import stat
@@ -26,7 +25,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from agent.rundir import RunData, RunDirError, read_header, read_run_dir
+from app.contracts.rundir import RunData, RunDirError, read_header, read_run_dir
 from app.models import AuditEvent, Run
 from app.services import Conflict, Invalid, NotFound, ServiceError, audit, runs, stations
 

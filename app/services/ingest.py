@@ -1,16 +1,16 @@
 """What an agent sends, stored: one transaction per wire message, committed before the ack.
 
-Glue between the protocol's messages (agent/protocol.py) and the run services: sync functions
-for a worker thread, each opening its own session. A station may only write to its own runs.
-A `ServiceError` means the message was refused as it stands (resending it will not help);
-`StationRevoked` that the station may no longer write at all; a SQLAlchemyError or OSError
-is a storage failure that a later resend may get past.
+Glue between the protocol's messages (app/contracts/protocol.py) and the run services: sync
+functions for a worker thread, each opening its own session. A station may only write to its own
+runs. A `ServiceError` means the message was refused as it stands (resending it will not help);
+`StationRevoked` that the station may no longer write at all; a SQLAlchemyError or OSError is a
+storage failure that a later resend may get past.
 """
 from __future__ import annotations
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from agent.protocol import Reliable, RunFinished, RunStarted, StepMessage
+from app.contracts.protocol import Reliable, RunFinished, RunStarted, StepMessage
 from app.services import Conflict, runs, stations
 
 

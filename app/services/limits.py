@@ -4,11 +4,12 @@ Hardware-test systems store limits as fields, not as a string like '0 <= x <= 1'
 reader must parse; a marginal band inside the limits warns of drift before a unit fails.
 
 A limit applies to one calibrated quantity (a `Calibration` column or `result` key, e.g.
-`sensitivity`) of the channels of one sensor kind whose name matches `channel_glob`
-(fnmatch: `gyro_*_440`), in the role the engine gave the channel: `aligned` (its sensing axis
-on the stimulus) or `any` (also the cross-axis channels, whose sensitivity is near zero by
-design, so only quantities like the zero offset are limited for them). Where several limits match a channel, the longest glob wins: it is
-the more specific one (`gyro_x_440` over `gyro_*_440` over `*`).
+`sensitivity`) of the channels of one sensor kind whose name matches `channel_glob` (fnmatch:
+`gyro_*_440`), in the role the engine gave the channel: `aligned` (its sensing axis on the
+stimulus) or `any` (also the cross-axis channels, whose sensitivity is near zero by design, so
+only quantities like the zero offset are limited for them). Where several limits match a
+channel, the longest glob wins: it is the more specific one (`gyro_x_440` over `gyro_*_440` over
+`*`).
 
 Outcome of a value v against [low, high] with band b (either bound may be open):
 fail outside [low, high]; marginal inside but within b of a bound; pass otherwise; "none"
@@ -22,7 +23,7 @@ from fnmatch import fnmatchcase
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from agent.devices.interfaces import CHANNELS
+from app.contracts.channels import CHANNELS
 from app.models import LIMIT_ROLES, AcceptanceLimit
 
 PASS, MARGINAL, FAIL, NO_LIMIT = "pass", "marginal", "fail", "none"

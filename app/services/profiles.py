@@ -1,4 +1,4 @@
-"""Test profiles: the server's table mirrors agent/profiles.py, the one place the numbers live."""
+"""Test profiles: the server's table mirrors app.contracts.profiles, where the numbers live."""
 from __future__ import annotations
 
 from dataclasses import asdict
@@ -6,20 +6,20 @@ from dataclasses import asdict
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from agent.profiles import PROFILES
-from agent.profiles import Profile as AgentProfile
+from app.contracts.profiles import PROFILES
+from app.contracts.profiles import Profile as ProfileTable
 from app.models import Profile
 from app.services import Invalid, NotFound
 
 
-def _row_values(profile: AgentProfile) -> dict:
+def _row_values(profile: ProfileTable) -> dict:
     values = profile.as_dict()
     return {key: values[key] for key in ("program", "stimulus", "needs_radius",
                                          "description", "steps")}
 
 
 def sync_profiles(session: Session) -> None:
-    """Insert or update the profiles table from agent.profiles.PROFILES (on every start).
+    """Insert or update the profiles table from app.contracts.profiles.PROFILES (on every start).
 
     Runs keep a snapshot of their profile, so updating a profile never changes a past run.
     """
@@ -53,7 +53,7 @@ def snapshot(profile: Profile, radius_m: float | None) -> dict:
         if radius_m is None:
             raise Invalid(f"profile {profile.name!r} applies a centripetal stimulus: "
                           "radius_m (metres from the rotation axis, > 0) is required")
-        # The centripetal step table is a function of the radius (agent/profiles.py).
+        # The centripetal step table is a function of the radius (app/contracts/profiles.py).
         try:
             steps = [asdict(s) for s in PROFILES[profile.name].steps(radius_m)]
         except ValueError as exc:

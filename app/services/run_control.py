@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from sqlalchemy.orm import Session
 
-from agent.protocol import Start
+from app.contracts.protocol import Start
 from app.models import RUN_FINISHED, Run, utcnow
 from app.services import Conflict, audit, runs
 from app.services.station_hub import StationBusy, StationHub, StationOffline

@@ -19,12 +19,20 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
-from agent.orientation import Mount, OrientationError
-from agent.rundir import Channel, RunData, StepData
+from app.contracts.orientation import Mount, OrientationError
+from app.contracts.rundir import Channel, RunData, StepData
 from app.models import RUN_FINISHED, RUN_KINDS, Run, Step, StepSamples, utcnow
-from app.services import Conflict, Invalid, NotFound, audit, calibrations, devices, profiles
+from app.services import (
+    Conflict,
+    Invalid,
+    NotFound,
+    audit,
+    calibrations,
+    devices,
+    profiles,
+    stations,
+)
 from app.services import samples as samples_codec
-from app.services import stations
 
 FINISH_OUTCOMES = RUN_FINISHED
 
@@ -155,7 +163,7 @@ def _packet_counts(header: dict | None) -> tuple[int | None, int | None]:
     rejected = counts.get("rejected")
     if isinstance(rejected, dict):
         parts = [_count(v) for v in rejected.values()]
-        rejected = None if None in parts else sum(parts)
+        rejected = None if None in parts else sum(p for p in parts if p is not None)
     return _count(counts.get("accepted")), _count(rejected)
 
 

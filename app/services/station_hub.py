@@ -20,18 +20,37 @@ import logging
 import math
 import time
 from collections import OrderedDict, deque
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
-from typing import Any, AsyncIterator
+from typing import Any
 
 import anyio.to_thread
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from agent.protocol import (CLOSE_BAD_HELLO, CLOSE_BAD_TOKEN, CLOSE_BAD_VERSION, CLOSE_REPLACED,
-                            CLOSE_STORAGE_FAILED, PROTOCOL_VERSION, Abort, Ack, AgentError, Hello,
-                            ProtocolError, RunFinished, RunStarted, ServerError, Start, Status,
-                            StepMessage, Welcome, ack_subject, parse_agent_message)
+from app.contracts.protocol import (
+    CLOSE_BAD_HELLO,
+    CLOSE_BAD_TOKEN,
+    CLOSE_BAD_VERSION,
+    CLOSE_REPLACED,
+    CLOSE_STORAGE_FAILED,
+    PROTOCOL_VERSION,
+    Abort,
+    Ack,
+    AgentError,
+    Hello,
+    ProtocolError,
+    RunFinished,
+    RunStarted,
+    ServerError,
+    Start,
+    Status,
+    StepMessage,
+    Welcome,
+    ack_subject,
+    parse_agent_message,
+)
 from app.services import ServiceError, ingest
 
 log = logging.getLogger(__name__)
@@ -110,7 +129,7 @@ def _step_event(message: StepMessage, channels: list[str]) -> dict[str, Any]:
             "commanded_rate_dps": message.commanded_rate_dps, "n_samples": len(codes),
             "table_rate_mean_dps": float(table_rate_dps.mean()) if len(codes) else None,
             "mean_lsb": {name: (None if math.isnan(m) else float(m))
-                         for name, m in zip(channels, means)}}
+                         for name, m in zip(channels, means, strict=True)}}
 
 
 class StationHub:
@@ -203,14 +222,14 @@ class StationHub:
     async def _handshake(self, websocket: WebSocket) -> _Connection | None:
         try:
             frame = await asyncio.wait_for(websocket.receive(), self.hello_timeout_s)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             await self._refuse(websocket, CLOSE_BAD_HELLO,
                                f"no hello within {self.hello_timeout_s:g} s")
             return None
         if frame["type"] == "websocket.disconnect":
             return None
         try:
-            hello = parse_agent_message(frame.get("text") or frame.get("bytes"))
+            hello = parse_agent_message(frame.get("text") or frame.get("bytes") or b"")
         except ProtocolError as exc:
             await self._refuse(websocket, CLOSE_BAD_HELLO, f"expected a hello: {exc}")
             return None

@@ -108,6 +108,7 @@ def authenticate(session: Session, username: str, password: str) -> User:
             if user.failed_logins >= LOCKOUT_FAILURES:
                 user.locked_until, user.failed_logins = now + timedelta(seconds=LOCKOUT_S), 0
         raise LoginRefused("wrong username or password")
+    assert user is not None  # verify_password refuses a missing user's None hash
     if user.disabled:
         raise LoginRefused(f"user {user.username!r} is disabled; ask an admin")
     user.failed_logins, user.locked_until = 0, None

@@ -6,7 +6,7 @@ code does. Sources:
   (1.35 V and 2.27 mV/(deg/s) on a 12-bit ADC with a 2.5 V reference). The paper's Table II
   shows offsets 2169-2379 lsb on real units; the band 2000-2425 keeps them in with the top one
   marginal. Sensitivity +-10 % of the datasheet value.
-- gyro plain (+-2000 deg/s) outputs: about 0.82 lsb/(deg/s) (inferred, docs HARDWARE.md);
+- gyro plain (+-2000 deg/s) outputs: about 0.82 lsb/(deg/s) (inferred, docs/hardware.md);
   +-10 %. Same zero-rate output.
 - accelerometer ADXL345 +-2 g, 10-bit: 230-282 lsb/g (datasheet min/max); 0 g offset within
   +-150 mg, i.e. about +-38 lsb at 256 lsb/g.

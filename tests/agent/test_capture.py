@@ -12,12 +12,12 @@ import pytest
 
 from agent.capture import Capture, CaptureRequest, validate_request
 from agent.devices.base_station import TinyOsBaseStation
-from agent.devices.interfaces import CHANNELS
 from agent.devices.microlynx import MicroLynx
-from agent.profiles import get_profile
-from agent.rundir import read_run_dir
 from agent.sim.station import SimulatedStation
 from agent.sim.wimu import UnitTruth
+from app.contracts.channels import CHANNELS
+from app.contracts.profiles import get_profile
+from app.contracts.rundir import read_run_dir
 
 # High enough that a run takes about a second, low enough that a loaded machine's scheduling
 # delays (a few ms of wall time) stay well inside the settle time in simulated seconds.
@@ -109,7 +109,7 @@ def test_quick_run_completes_with_every_step(quick_run):
     assert [s.commanded_rate_dps for s in quick_run["steps"]] == [
         p.commanded_rate_dps for p in planned]
     assert all(len(s.t_s) > 0.5 * p.dwell_s * SAMPLE_RATE_HZ
-               for s, p in zip(quick_run["steps"], planned))
+               for s, p in zip(quick_run["steps"], planned, strict=True))
     # A loaded machine may make the simulator skip samples (counted "lost"); nothing else.
     assert result.counts.accepted > 0 and set(result.counts.rejected) <= {"lost"}
     assert quick_run["rest_after"]
@@ -167,7 +167,7 @@ def test_run_directory_matches_the_format(quick_run):
         f"step_{i:03d}.csv" for i in range(len(header["steps"]))]
     lines = (quick_run["run_dir"] / "step_001.csv").read_text().splitlines()
     assert lines[0] == "t_s,table_rate_dps," + ",".join(n for n, _, _ in CHANNELS)
-    for data, captured in zip(run.steps, quick_run["steps"]):
+    for data, captured in zip(run.steps, quick_run["steps"], strict=True):
         assert data.index == captured.index
         assert data.codes.shape == (len(captured.t_s), len(CHANNELS))
         np.testing.assert_array_equal(data.codes, captured.codes)
@@ -325,7 +325,7 @@ def test_azimuth_records_every_sample_in_one_segment_per_stop(tmp_path):
     # The paper's validation: integrate the calibrated gyro through the known stops.
     gyro = truth.channels["gyro_z_440"]
     angle_deg = 0.0
-    for step, plan in zip(run.steps, planned):
+    for step, plan in zip(run.steps, planned, strict=True):
         rate_dps = (step.codes[:, run.channel_index("gyro_z_440")] - gyro.offset_lsb) / (
             gyro.sensitivity_lsb_per_unit)
         angle_deg += rate_dps.sum() / SAMPLE_RATE_HZ

@@ -11,10 +11,10 @@ import time
 import numpy as np
 import pytest
 
-from agent.orientation import Mount
-from agent.rundir import read_run_dir
 from agent.sim.station import send_control
 from agent.sim.wimu import SensorModel, UnitTruth, kinematics
+from app.contracts.orientation import Mount
+from app.contracts.rundir import read_run_dir
 
 WIMUCAL = [sys.executable, "-m", "app.cli"]
 TIME_SCALE = 10.0

@@ -14,10 +14,21 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import ServerConnection, serve
 
 from agent.link import Link
-from agent.protocol import (CLOSE_BAD_TOKEN, Ack, Hello, RunFinished, RunStarted, Samples,
-                            Start, Status, StepMessage, Welcome, ack_subject,
-                            parse_agent_message)
 from agent.spool import Spool
+from app.contracts.protocol import (
+    CLOSE_BAD_TOKEN,
+    Ack,
+    Hello,
+    RunFinished,
+    RunStarted,
+    Samples,
+    Start,
+    Status,
+    StepMessage,
+    Welcome,
+    ack_subject,
+    parse_agent_message,
+)
 
 WAIT_S = 10.0
 

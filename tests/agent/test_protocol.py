@@ -7,10 +7,26 @@ import json
 import numpy as np
 import pytest
 
-from agent.protocol import (MAX_MESSAGE_BYTES, MAX_NESTING_DEPTH, MAX_SAMPLES_PER_STEP, PROTOCOL_VERSION, Ack,
-                            Hello, PendingRun, ProtocolError, RunFinished, RunStarted, Samples,
-                            Start, Status, StepMessage, Welcome, ack_subject,
-                            parse_agent_message, parse_server_message)
+from app.contracts.protocol import (
+    MAX_MESSAGE_BYTES,
+    MAX_NESTING_DEPTH,
+    MAX_SAMPLES_PER_STEP,
+    PROTOCOL_VERSION,
+    Ack,
+    Hello,
+    PendingRun,
+    ProtocolError,
+    RunFinished,
+    RunStarted,
+    Samples,
+    Start,
+    Status,
+    StepMessage,
+    Welcome,
+    ack_subject,
+    parse_agent_message,
+    parse_server_message,
+)
 
 
 def _samples(n: int = 5, channels: int = 13, big: bool = False) -> tuple:

@@ -3,8 +3,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.protocol import RunFinished, RunStarted, Samples, StepMessage, parse_agent_message
 from agent.spool import Spool
+from app.contracts.protocol import (
+    RunFinished,
+    RunStarted,
+    Samples,
+    StepMessage,
+    parse_agent_message,
+)
 
 
 def _step(run_id: int, index: int) -> StepMessage:

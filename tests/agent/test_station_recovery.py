@@ -10,9 +10,9 @@ import json
 import numpy as np
 import pytest
 
-from agent.protocol import RunFinished, StepMessage
-from agent.rundir import RunDirWriter
 from agent.station import RESTART_REASON, StationAgent
+from app.contracts.protocol import RunFinished, StepMessage
+from app.contracts.rundir import RunDirWriter
 from tests.agent.test_link import WAIT_S, Peer, wait_until
 
 HEADER = {"stimulus": "rate", "device_serial": "A", "sample_rate_hz": 100.0,

@@ -5,8 +5,8 @@ import shutil
 import numpy as np
 import pytest
 
-from agent.rundir import RunDirWriter
 from app.cli import main
+from app.contracts.rundir import RunDirWriter
 from tests.app.calibration.montecarlo import make_unit, simulate_run
 
 
@@ -32,11 +32,13 @@ def test_json_for_one_channel_and_the_files_written(run_dir, capsys):
     assert document["model"]["direction"] == "raw -> physical"
     assert "gyro_z_440" in (run_dir / "report.md").read_text()
     html = (run_dir / "response.html").read_text()
-    assert "src=\"https://cdn" not in html and len(html) > 1_000_000 and "Plotly.newPlot" in html and "linear range" in html
+    assert "src=\"https://cdn" not in html and len(html) > 1_000_000
+    assert "Plotly.newPlot" in html and "linear range" in html
 
 
 def test_json_list_for_every_excited_channel_and_slope_method(run_dir, capsys):
-    assert main(["analyze", str(run_dir), "--json", "--method", "slope", "--threshold", "0.02"]) == 0
+    argv = ["analyze", str(run_dir), "--json", "--method", "slope", "--threshold", "0.02"]
+    assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert [c["channel"] for c in out] == [f"gyro_{a}_{r}" for r in ("440", "2000") for a in "xyz"]
     assert {c["method"] for c in out} == {"slope"} and out[0]["threshold"] == 0.02
@@ -67,7 +69,8 @@ def test_bad_input_names_file_and_line(run_dir, tmp_path, capsys, break_it, expe
 
 def test_too_few_usable_steps_names_the_steps_line(tmp_path, capsys):
     codes = np.full((50, 1), 2000)
-    writer = RunDirWriter(tmp_path, {"stimulus": "rate", "device_serial": "X", "sample_rate_hz": 100,
+    writer = RunDirWriter(tmp_path, {"stimulus": "rate", "device_serial": "X",
+                                     "sample_rate_hz": 100,
                                      "channels": [{"name": "gyro_z_440", "kind": "gyroscope",
                                                    "unit": "deg/s"}]})
     for i, rate in enumerate((0.0, 10.0)):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.app.conftest import SENSITIVITY_LSB_PER_DPS
+from tests.fixtures.run_data import SENSITIVITY_LSB_PER_DPS
 
 
 def _aligned(client, run_id, version=1) -> dict:

@@ -6,10 +6,16 @@ import json
 
 import pytest
 
-from agent.protocol import (PROTOCOL_VERSION, Hello, RunFinished, RunStarted, Samples,
-                            StepMessage)
+from app.contracts.protocol import (
+    PROTOCOL_VERSION,
+    Hello,
+    RunFinished,
+    RunStarted,
+    Samples,
+    StepMessage,
+)
 from app.services import stations
-from tests.app.conftest import QUICK_RATES_DPS, quick_header, quick_step
+from tests.fixtures.run_data import QUICK_RATES_DPS, quick_header, quick_step
 
 BODY = {"station": "lab-a", "device_serial": "wimu-42", "profile": "quick", "orientation": "+z"}
 

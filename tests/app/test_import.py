@@ -12,7 +12,8 @@ from sqlalchemy import func, select
 from app import import_cli
 from app.models import AuditEvent, Calibration, Device, Run, Step
 from app.services import imports
-from tests.app.conftest import QUICK_RATES_DPS, SENSITIVITY_LSB_PER_DPS, TEST_PASSWORD
+from tests.fixtures.database import TEST_PASSWORD
+from tests.fixtures.run_data import QUICK_RATES_DPS, SENSITIVITY_LSB_PER_DPS
 from tests.security.archives import run_dir_members, write_quick_run_dir, zip_members
 
 

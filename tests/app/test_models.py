@@ -5,10 +5,18 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select, text
 
-from app.models import Calibration, Device, Run, StepSamples
-from app.services import Conflict, Invalid, NotFound, calibrations, devices, profiles, runs
-from app.services import stations
-from tests.app.conftest import SENSITIVITY_LSB_PER_DPS, ZERO_RATE_LSB, quick_header, quick_step
+from app.models import Calibration, Device, StepSamples
+from app.services import (
+    Conflict,
+    Invalid,
+    NotFound,
+    calibrations,
+    devices,
+    profiles,
+    runs,
+    stations,
+)
+from tests.fixtures.run_data import SENSITIVITY_LSB_PER_DPS, ZERO_RATE_LSB, quick_header, quick_step
 
 
 def test_station_token_authenticates_until_revoked(session):

@@ -15,8 +15,13 @@ import pytest
 
 from app.db import PROJECT_ROOT
 from app.services import tokens
-from tests.app.conftest import (POSTGRES_ADMIN_DSN, TEST_PASSWORD, _admin, _postgres_unavailable,
-                                add_user)
+from tests.fixtures.database import (
+    POSTGRES_ADMIN_DSN,
+    TEST_PASSWORD,
+    _admin,
+    _postgres_unavailable,
+    add_user,
+)
 
 
 def _load_puller():
@@ -48,7 +53,8 @@ def server(database_url, tmp_path):
                 break
             except httpx.HTTPError:
                 if process.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"server did not start: {process.stdout.read()}")
+                    raise RuntimeError(
+                        f"server did not start: {process.stdout.read()}") from None
                 time.sleep(0.2)
         yield url
     finally:

@@ -25,9 +25,7 @@ from app.auth import csrf, sessions
 from app.db import make_engine, make_session_factory
 from app.services import stations
 from app.settings import Settings
-from tests.app.conftest import (add_user, app, client, client_as, database_url,  # noqa: F401
-                                engine, session_factory, settings)
-
+from tests.fixtures.database import add_user
 from tests.processes import free_port, stop_process, wait_until  # noqa: F401 (re-exported)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
@@ -54,7 +52,7 @@ class ServerProcess:
         self.log = self.data_dir / "server.log"
         self.process: subprocess.Popen | None = None
 
-    def start(self) -> "ServerProcess":
+    def start(self) -> ServerProcess:
         self.process = subprocess.Popen(
             _wimucal("serve", "--host", "127.0.0.1", "--port", str(self.port),
                      "--database-url", self.database_url, "--data-dir", str(self.data_dir)),
@@ -63,6 +61,7 @@ class ServerProcess:
         return self
 
     def _ready(self) -> bool:
+        assert self.process is not None, "start() first"
         if self.process.poll() is not None:
             raise AssertionError(f"the server exited: {_log_tail(self.log)}")
         try:
@@ -90,6 +89,7 @@ class SimulatorProcess:
             _wimucal("simulate", "--seed", str(seed), "--time-scale", str(time_scale),
                      "--truth-out", str(Path(work_dir) / "truth.json"), *extra_args),
             cwd=PROJECT_ROOT, stdout=subprocess.PIPE, stderr=self.log.open("ab"), text=True)
+        assert self.process.stdout is not None  # stdout=PIPE
         line = self.process.stdout.readline()
         if not line:
             raise AssertionError(f"the simulator exited: {_log_tail(self.log)}")

@@ -19,13 +19,20 @@ from sqlalchemy import func, select
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from agent.protocol import (CLOSE_BAD_TOKEN, PROTOCOL_VERSION, Ack, Hello, RunFinished,
-                            RunStarted, ack_subject, parse_server_message)
+from app.contracts.protocol import (
+    CLOSE_BAD_TOKEN,
+    PROTOCOL_VERSION,
+    Ack,
+    Hello,
+    RunFinished,
+    RunStarted,
+    ack_subject,
+    parse_server_message,
+)
 from app.models import AuditEvent, Run, Step
 from app.services import profiles, runs, stations
-from tests.app.conftest import QUICK_RATES_DPS, quick_header
 from tests.e2e.test_agent_ws import _step_message
-from tests.security.conftest import admin_login, live_server  # noqa: F401
+from tests.fixtures.run_data import QUICK_RATES_DPS, quick_header
 
 RECEIVE_TIMEOUT_S = 10.0
 STATION = "lab-1"

@@ -1,8 +1,8 @@
 """The server's side of the link, `/agent/ws`, spoken to by hand over the real app.
 
-Runs on both databases (the server tests' fixtures, through tests/e2e/conftest.py): the hello's refusals
-and their close codes, storage with acks after commit, resends acknowledged without a second
-copy, refusals on the wire, commands and busy stations, and the live feed.
+Runs on both databases (the server tests' fixtures, through tests/e2e/conftest.py): the hello's
+refusals and their close codes, storage with acks after commit, resends acknowledged without a
+second copy, refusals on the wire, commands and busy stations, and the live feed.
 """
 from __future__ import annotations
 
@@ -14,13 +14,28 @@ import pytest
 from sqlalchemy import func, select
 from starlette.websockets import WebSocketDisconnect
 
-from agent.protocol import (CLOSE_BAD_HELLO, CLOSE_BAD_TOKEN, CLOSE_BAD_VERSION,
-                            CLOSE_REPLACED, MAX_MESSAGE_BYTES, PROTOCOL_VERSION, Ack, Hello,
-                            RunFinished, RunStarted, Samples, Start, Status, StepMessage,
-                            Welcome, ack_subject, parse_server_message)
+from app.contracts.protocol import (
+    CLOSE_BAD_HELLO,
+    CLOSE_BAD_TOKEN,
+    CLOSE_BAD_VERSION,
+    CLOSE_REPLACED,
+    MAX_MESSAGE_BYTES,
+    PROTOCOL_VERSION,
+    Ack,
+    Hello,
+    RunFinished,
+    RunStarted,
+    Samples,
+    Start,
+    Status,
+    StepMessage,
+    Welcome,
+    ack_subject,
+    parse_server_message,
+)
 from app.models import Calibration, Run, Step
 from app.services import profiles, runs, stations
-from tests.app.conftest import QUICK_RATES_DPS, quick_header, quick_step
+from tests.fixtures.run_data import QUICK_RATES_DPS, quick_header, quick_step
 
 
 def _station(app, name: str = "lab-1") -> str:

@@ -11,7 +11,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.e2e.conftest import PROJECT_ROOT, START_TIMEOUT_S, free_port, wait_until
+from tests.e2e.conftest import PROJECT_ROOT, START_TIMEOUT_S
+from tests.processes import free_port, wait_until
 
 BANNER = re.compile(r"open (?P<url>http://\S+)\n\s+login:\s+(?P<username>\S+) / "
                     r"(?P<password>\S+)\s.*\n\s+API token:\s+(?P<token>wmc_\S+)\s")

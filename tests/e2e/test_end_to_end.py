@@ -1,18 +1,19 @@
 """End to end with real processes: `wimucal serve`, `wimucal simulate`, `wimucal agent`.
 
 On both SQLite and PostgreSQL: a run started through the REST API completes; its steps and
-calibrations are stored; the aligned gyro's calibration matches the simulator's truth within
-its uncertainty; once QA approves it the export returns it, and a second pull with the
-returned cursor returns nothing new; the capture's packet counts are on the run. And the link: the server killed and restarted mid-run,
-and the run still completes with every step stored once.
+calibrations are stored; the aligned gyro's calibration matches the simulator's truth within its
+uncertainty; once QA approves it the export returns it, and a second pull with the returned
+cursor returns nothing new; the capture's packet counts are on the run. And the link: the server
+killed and restarted mid-run, and the run still completes with every step stored once.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from agent.profiles import get_profile
 from agent.sim.wimu import UnitTruth
-from tests.e2e.conftest import api_client, wait_until
+from app.contracts.profiles import get_profile
+from tests.e2e.conftest import api_client
+from tests.processes import wait_until
 
 RUN_TIMEOUT_S = 120.0
 # The aligned output's sensitivity may differ from the truth by this many standard errors.

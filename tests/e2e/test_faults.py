@@ -25,15 +25,29 @@ import numpy as np
 import psycopg
 import pytest
 
-from agent.profiles import get_profile
 from agent.sim.station import send_control
-from agent.protocol import (PROTOCOL_VERSION, Ack, Hello, RunStarted,
-                            Samples, StepMessage, parse_server_message)
+from app.contracts.profiles import get_profile
+from app.contracts.protocol import (
+    PROTOCOL_VERSION,
+    Ack,
+    Hello,
+    RunStarted,
+    Samples,
+    StepMessage,
+    parse_server_message,
+)
 from app.services import profiles, runs, stations
-from tests.app.conftest import quick_header
-from tests.e2e.conftest import (START_TIMEOUT_S, AgentProcess, ServerProcess, SimulatorProcess,
-                                api_client, create_station, wait_until)
+from tests.e2e.conftest import (
+    START_TIMEOUT_S,
+    AgentProcess,
+    ServerProcess,
+    SimulatorProcess,
+    api_client,
+    create_station,
+)
 from tests.e2e.faults import LinkProxy, run_dir_steps, stored_steps
+from tests.fixtures.run_data import quick_header
+from tests.processes import wait_until
 
 RUN_TIMEOUT_S = 120.0
 QUICK_STEPS = len(get_profile("quick").steps())

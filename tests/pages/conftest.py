@@ -18,7 +18,6 @@ import httpx
 import pytest
 from playwright.sync_api import Browser, Page, sync_playwright
 
-
 from tests.processes import free_port, stop_process, wait_until  # noqa: F401 (re-exported)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]

@@ -10,8 +10,6 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.auth import csrf
-from tests.app.conftest import (app, client, client_as, completed_run,  # noqa: F401 (fixtures)
-                                database_url, engine, session_factory, settings, station_name)
 
 PAGES = ["/", "/runs/new", "/runs/new/serial?device_serial=W-1", "/runs/1", "/runs/1/live",
          "/runs/1/download/csv", "/devices", "/devices/WIMU-0001", "/stations", "/profiles",

@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import pytest
 
-from tests.app.conftest import (app, client_as, database_url, engine,  # noqa: F401 (fixtures)
-                                session_factory, settings)
-
 HTMX = {"HX-Request": "true"}
 
 

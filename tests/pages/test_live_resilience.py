@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from playwright.sync_api import Page, expect
 
-from tests.pages.conftest import OPERATOR, STATION, log_in, screenshot, wait_until
+from tests.pages.conftest import OPERATOR, STATION, log_in, screenshot
+from tests.processes import wait_until
 
 STEP_ROWS = "#live-steps tr[data-step-index]"
 

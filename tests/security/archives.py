@@ -7,8 +7,8 @@ import stat
 import zipfile
 from pathlib import Path
 
-from agent.rundir import RunDirWriter
-from tests.app.conftest import QUICK_RATES_DPS, quick_header, quick_step
+from app.contracts.rundir import RunDirWriter
+from tests.fixtures.run_data import QUICK_RATES_DPS, quick_header, quick_step
 
 
 def write_quick_run_dir(path: Path, serial: str = "WIMU-IMP1", seed: int = 0) -> Path:

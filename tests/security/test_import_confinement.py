@@ -11,8 +11,15 @@ from sqlalchemy import func, select
 
 from app.models import AuditEvent, Device, Run, Station
 from app.services import Invalid, imports
-from tests.security.archives import (CHAR_DEVICE, FIFO, SYMLINK, run_dir_members, unix_member,
-                                     write_quick_run_dir, zip_members)
+from tests.security.archives import (
+    CHAR_DEVICE,
+    FIFO,
+    SYMLINK,
+    run_dir_members,
+    unix_member,
+    write_quick_run_dir,
+    zip_members,
+)
 
 
 @pytest.fixture

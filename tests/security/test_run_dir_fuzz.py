@@ -10,8 +10,8 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from agent.rundir import RunDirError, read_run_dir
 from app.cli import main as wimucal
+from app.contracts.rundir import RunDirError, read_run_dir
 from tests.security.archives import write_quick_run_dir
 
 FUZZ = settings(max_examples=80, derandomize=True, database=None, deadline=None,

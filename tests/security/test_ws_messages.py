@@ -12,11 +12,16 @@ from sqlalchemy import func, select
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from agent.protocol import (CLOSE_BAD_HELLO, CLOSE_BAD_TOKEN, CLOSE_BAD_VERSION,
-                            MAX_MESSAGE_BYTES, PROTOCOL_VERSION)
+from app.contracts.protocol import (
+    CLOSE_BAD_HELLO,
+    CLOSE_BAD_TOKEN,
+    CLOSE_BAD_VERSION,
+    MAX_MESSAGE_BYTES,
+    PROTOCOL_VERSION,
+)
 from app.models import Run, Step
 from app.services import profiles, runs, stations
-from tests.app.conftest import quick_header
+from tests.fixtures.run_data import quick_header
 
 RECEIVE_TIMEOUT_S = 5.0
 STATION = "ws-fuzz"

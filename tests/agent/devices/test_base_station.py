@@ -8,13 +8,14 @@ import pytest
 
 from agent.devices import tinyos, wimu_packet
 from agent.devices.base_station import TinyOsBaseStation
-from agent.devices.interfaces import CHANNEL_NAMES, DeviceError, DeviceUnplugged
-from agent.orientation import Mount
+from agent.devices.interfaces import DeviceError, DeviceUnplugged
 from agent.sim.base_station import SimBaseStation
 from agent.sim.clock import SimClock
 from agent.sim.motion import TableMotion
 from agent.sim.pty import PtyDevice
 from agent.sim.wimu import SensorModel, UnitTruth, kinematics
+from app.contracts.channels import CHANNEL_NAMES
+from app.contracts.orientation import Mount
 
 CODES = [10, -20, 256, 2211, 2300, 2100, 2212, 2200, 2250, 600, -100, -500, 1229]
 READER_REASONS = {"crc", "short", "escape", "overlong", "protocol", "dispatch", "length",

@@ -1,4 +1,4 @@
-"""TinyOS serial framing: HARDWARE.md vectors, deframer drop rules, property tests."""
+"""TinyOS serial framing: docs/hardware.md vectors, deframer drop rules, property tests."""
 from __future__ import annotations
 
 import pytest

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.devices import wimu_packet
-from agent.devices.interfaces import CHANNEL_NAMES
+from app.contracts.channels import CHANNEL_NAMES
 
 MID_CODES = [10, -20, 256, 2211, 2300, 2100, 2212, 2200, 2250, 600, -100, -500, 1229]
 

@@ -10,7 +10,6 @@ import pytest
 from agent.sim.clock import SimClock
 from agent.sim.motion import TableMotion
 
-
 TIME_SCALE = 10.0
 
 

@@ -175,7 +175,8 @@ def test_program_entry_list_and_label_start(port, sim):
     assert send(port, "FROB", b"?").endswith(b"?")  # still in program mode: not a program line
     assert send(port, "PGM").endswith(b">")
     listing = send(port, "LIST hop").split(b"\r\n")[1:-2]
-    assert listing == [b"LBL hop", b"  SLEW 50", b"  DELAY 500", b"  SLEW 0", b"  DELAY 500", b"END"]
+    assert listing == [b"LBL hop", b"  SLEW 50", b"  DELAY 500", b"  SLEW 0", b"  DELAY 500",
+                       b"END"]
     port.write(b"hop\r")  # typing the label runs it
     output = read_until(port, b"\r\n", timeout_s=10.0)
     while b" DONE " not in output:
@@ -231,7 +232,7 @@ def test_acctst_reaches_gmax_at_radius(driver):
     rates = steps_of(run_to_end(driver))
     top_dps = math.degrees(math.sqrt(2.5 * 9.80665 / 0.2))
     assert len(rates) == 22 and rates[0] == rates[-1] == 0.0
-    assert all(0 < a < b for a, b in zip(rates[1:-2], rates[2:-1]))
+    assert all(0 < a < b for a, b in zip(rates[1:-2], rates[2:-1], strict=True))
     assert rates[-2] == pytest.approx(top_dps, abs=1e-3)
     centripetal_g = [math.radians(r) ** 2 * 0.2 / 9.80665 for r in rates[1:-1]]
     assert centripetal_g[0] == pytest.approx(0.125, abs=1e-3)  # equally spaced in g

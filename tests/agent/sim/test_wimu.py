@@ -8,10 +8,17 @@ import numpy as np
 import pytest
 
 from agent.devices import wimu_packet
-from agent.devices.interfaces import CHANNEL_NAMES
-from agent.orientation import Mount
-from agent.sim.wimu import (GYRO_2000_LSB_PER_DPS, GYRO_440_LSB_PER_DPS, GYRO_ZERO_RATE_LSB,
-                            STANDARD_GRAVITY_M_S2, SensorModel, UnitTruth, kinematics)
+from agent.sim.wimu import (
+    GYRO_440_LSB_PER_DPS,
+    GYRO_2000_LSB_PER_DPS,
+    GYRO_ZERO_RATE_LSB,
+    SensorModel,
+    UnitTruth,
+    kinematics,
+)
+from app.contracts.channels import CHANNEL_NAMES
+from app.contracts.orientation import Mount
+from app.contracts.units import STANDARD_GRAVITY_M_S2
 
 COL = {name: i for i, name in enumerate(CHANNEL_NAMES)}
 

@@ -26,14 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.devices.interfaces import CHANNELS
-from agent.orientation import Mount
-from agent.rundir import Channel, RunData, StepData
 from agent.sim.wimu import SensorModel, UnitTruth, kinematics
 from app.calibration import calibrate_run
 from app.calibration.fit import wls_line
 from app.calibration.linear_range import robust_linear_range
 from app.calibration.step_stats import PINNED_FRACTION
+from app.contracts.channels import CHANNELS
+from app.contracts.orientation import Mount
+from app.contracts.rundir import Channel, RunData, StepData
 
 CHANNEL = "gyro_z_440"
 COLUMN = [c[0] for c in CHANNELS].index(CHANNEL)

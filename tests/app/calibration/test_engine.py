@@ -47,7 +47,8 @@ def test_cross_axis_is_the_misalignment(unit_run, calibrations):
     truth, _ = unit_run
     for axis, row in (("x", 0), ("y", 1)):
         c = calibrations[f"gyro_{axis}_440"]
-        expected = (100 * truth.gyro_misalignment[row, 2] * truth.channels[c.channel].sensitivity_lsb_per_unit
+        expected = (100 * truth.gyro_misalignment[row, 2]
+                    * truth.channels[c.channel].sensitivity_lsb_per_unit
                     / truth.channels["gyro_z_440"].sensitivity_lsb_per_unit)
         assert c.cross_axis_pct["reference_channel"] == "gyro_z_440"
         assert c.cross_axis_pct["value"] == pytest.approx(expected, abs=0.05)
@@ -113,13 +114,13 @@ def test_upside_down_mount_keeps_the_sensor_axis_positive(unit_run, calibrations
 
 
 def test_centripetal_run_reports_the_radius_share():
-    from agent.rundir import Channel, RunData, StepData
-    from app.calibration.stimulus import STANDARD_GRAVITY_M_PER_S2
+    from app.contracts.rundir import Channel, RunData, StepData
+    from app.contracts.units import STANDARD_GRAVITY_M_S2
     radius_m, sens = 0.1, 256.0
     rng = np.random.default_rng(0)
     steps = []
     for i, accel_g in enumerate(np.linspace(0, 2, 11)):
-        rate_dps = np.rad2deg(np.sqrt(accel_g * STANDARD_GRAVITY_M_PER_S2 / radius_m))
+        rate_dps = np.rad2deg(np.sqrt(accel_g * STANDARD_GRAVITY_M_S2 / radius_m))
         codes = np.rint(5 + sens * accel_g + rng.normal(0, 2, (300, 1))).astype(np.int64)
         steps.append(StepData(i, rate_dps, np.arange(300) / 100, np.full(300, rate_dps), codes))
     run = RunData(None, {"stimulus": "centripetal", "radius_m": radius_m, "centripetal_sign": 1,

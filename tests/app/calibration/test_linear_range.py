@@ -2,7 +2,12 @@
 import numpy as np
 import pytest
 
-from app.calibration.linear_range import OUTSIDE, SATURATED, robust_linear_range, slope_threshold_range
+from app.calibration.linear_range import (
+    OUTSIDE,
+    SATURATED,
+    robust_linear_range,
+    slope_threshold_range,
+)
 
 X = np.arange(-10.0, 11.0)  # 21 steps
 

@@ -38,6 +38,7 @@ def test_the_papers_slope_method_side_by_side(figures):
     # Given its range, either fit is efficient (MSE/CRB against the line over the steps it
     # chose); the slope rule fails in choosing: it lets clipped and nonlinear steps in, which
     # shows against the line over the true range and in the range ends.
-    assert slope["sensitivity_true_range_mse_over_crb"] > 10 * robust["sensitivity_true_range_mse_over_crb"]
+    assert (slope["sensitivity_true_range_mse_over_crb"]
+            > 10 * robust["sensitivity_true_range_mse_over_crb"])
     assert slope["offset_true_range_mse_over_crb"] > 5 * robust["offset_true_range_mse_over_crb"]
     assert slope["range_ends_within_one_step"] < 0.6

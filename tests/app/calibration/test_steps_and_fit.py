@@ -3,7 +3,13 @@ import numpy as np
 import pytest
 
 from app.calibration.fit import wls_line
-from app.calibration.metrics import Estimate, asymmetry_pct, nonlinearity_pct_fs, radius_share, ratio
+from app.calibration.metrics import (
+    Estimate,
+    asymmetry_pct,
+    nonlinearity_pct_fs,
+    radius_share,
+    ratio,
+)
 from app.calibration.step_stats import glitch_mask, rounding_error_lsb, step_statistics
 from app.calibration.stimulus import centripetal_g, dwell_rate_dps
 
@@ -49,7 +55,8 @@ def test_saturation(means, sigma, saturated):
 
 
 # std 0.5: sigma^2 = 0.25 - 1/12, exp(-4 pi^2 sigma^2) / (2 pi^2) = 7.0e-5, sqrt = 0.0084
-@pytest.mark.parametrize("std_lsb, expected", [(0.0, 12 ** -0.5), (0.28, 12 ** -0.5), (0.5, 0.0084), (1.0, 0.0)])
+@pytest.mark.parametrize("std_lsb, expected",
+                         [(0.0, 12 ** -0.5), (0.28, 12 ** -0.5), (0.5, 0.0084), (1.0, 0.0)])
 def test_rounding_error_of_a_mean(std_lsb, expected):
     assert rounding_error_lsb(std_lsb) == pytest.approx(expected, abs=1e-3)
 

@@ -17,11 +17,11 @@ import pytest
 from agent.capture import Capture, CaptureRequest
 from agent.devices.base_station import TinyOsBaseStation
 from agent.devices.microlynx import MicroLynx
-from agent.rundir import read_run_dir
 from agent.sim.station import SimulatedStation
 from agent.sim.wimu import UnitTruth
 from app.calibration import azimuth_errors, calibrate_run
 from app.calibration.datasheet import datasheet_conversion
+from app.contracts.rundir import read_run_dir
 
 CHANNEL = "gyro_z_440"
 # Table II: (zero offset [lsb], sensitivity [lsb/(deg/s)]) of Tests 1..6
@@ -116,12 +116,13 @@ def test_azimuth_validation_calibrated_within_a_degree_datasheet_as_wrong_as_the
     g_rate_dps = truth.gyro_g_sensitivity_dps_per_g[2] @ np.array([0.0, 0.0, 1.0])
     drift_dps = (offset_lsb + sensitivity * g_rate_dps - ds_offset_lsb) / ds_sensitivity
     ends_s = [s.t_s[-1] for s in azimuth_run.steps]
-    for row, end_s in zip(rows, ends_s):
+    for row, end_s in zip(rows, ends_s, strict=True):
         predicted = (row["stop_angle_deg"] * sensitivity / ds_sensitivity
                      + drift_dps * (end_s - ends_s[0]))
         assert row["datasheet_deg"] == pytest.approx(predicted, abs=1.0)
     errors = [abs(rows[i]["datasheet_error_deg"]) for i in (1, 3, 5)]
-    paper = [abs(a - stop) for a, stop in zip(TABLE_III_DATASHEET_DEG[test - 1], (180, 360, 0))]
+    paper = [abs(a - stop)
+             for a, stop in zip(TABLE_III_DATASHEET_DEG[test - 1], (180, 360, 0), strict=True)]
     if test == 1:  # offset within 1 lsb, sensitivity half: about half the angle, little drift
         assert errors[0] > 80 and errors[1] > 170 and errors[2] < 10 and paper[2] < 10
     else:

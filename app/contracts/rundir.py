@@ -13,7 +13,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
@@ -78,7 +78,7 @@ def write_header(path: Path, header: dict[str, Any]) -> None:
 def format_step_csv(channel_names: list[str], t_s: np.ndarray, table_rate_dps: np.ndarray,
                     codes: np.ndarray) -> str:
     lines = [",".join(["t_s", "table_rate_dps", *channel_names])]
-    for t, rate, row in zip(t_s.tolist(), table_rate_dps.tolist(), codes.tolist()):
+    for t, rate, row in zip(t_s.tolist(), table_rate_dps.tolist(), codes.tolist(), strict=True):
         lines.append(f"{t:.6f},{rate:.4f}," + ",".join(str(int(c)) for c in row))
     return "\n".join(lines) + "\n"
 
@@ -119,7 +119,7 @@ def _require(header: dict[str, Any], key: str, where: Path) -> Any:
     return header[key]
 
 
-def _is_number(value: Any) -> bool:
+def _is_number(value: Any) -> TypeGuard[float]:
     # bool is an int to Python, never a quantity here; NaN/Infinity are valid JSON to json.
     return (isinstance(value, (int, float)) and not isinstance(value, bool)
             and math.isfinite(value))
@@ -227,7 +227,7 @@ def _parse_step_csv(where: Path, expected_header: list[str]) -> np.ndarray:
             fields = line.split(",")
             if len(fields) != width:
                 raise RunDirError(f"{where}:{lineno}: {len(fields)} fields; expected {width}")
-            for name, value in zip(expected_header, fields):
+            for name, value in zip(expected_header, fields, strict=True):
                 try:
                     float(value)
                 except ValueError:

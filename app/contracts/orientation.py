@@ -41,7 +41,7 @@ class Mount:
     inward_axis: str
 
     @classmethod
-    def parse(cls, orientation: str) -> "Mount":
+    def parse(cls, orientation: str) -> Mount:
         parts = orientation.split(",")
         if len(parts) not in (1, 2):
             raise OrientationError(

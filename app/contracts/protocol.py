@@ -17,7 +17,7 @@ import base64
 import binascii
 import json
 import math
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
@@ -97,13 +97,13 @@ class Samples(_Message):
     codes: str          # raw codes, row-major (sample, channel)
 
     @model_validator(mode="after")
-    def _check_lengths(self) -> "Samples":
+    def _check_lengths(self) -> Samples:
         self.arrays()
         return self
 
     @classmethod
     def from_arrays(cls, t_s: np.ndarray, table_rate_dps: np.ndarray,
-                    codes: np.ndarray) -> "Samples":
+                    codes: np.ndarray) -> Samples:
         codes = np.asarray(codes)
         if codes.ndim != 2:
             raise ValueError(f"codes: expected a (samples, channels) array, got shape "
@@ -199,10 +199,10 @@ class AgentError(_Message):
     run_id: RunId | None = None
 
 
-AgentMessage = Annotated[Union[Hello, Status, RunStarted, StepMessage, RunFinished, AgentError],
+AgentMessage = Annotated[Hello | Status | RunStarted | StepMessage | RunFinished | AgentError,
                          Field(discriminator="type")]
 # The messages the agent spools and the server acknowledges.
-Reliable = Union[RunStarted, StepMessage, RunFinished]
+Reliable = RunStarted | StepMessage | RunFinished
 
 # ---- server -> agent ---------------------------------------------------------------------
 
@@ -229,7 +229,7 @@ class Abort(_Message):
     reason: Text = ""
 
 
-AckSubject = Union[StepIndex, Literal["started", "finished"]]
+AckSubject = StepIndex | Literal["started", "finished"]
 
 
 class Ack(_Message):
@@ -245,7 +245,7 @@ class ServerError(_Message):
     message: Text
 
 
-ServerMessage = Annotated[Union[Welcome, Start, Abort, Ack, ServerError],
+ServerMessage = Annotated[Welcome | Start | Abort | Ack | ServerError,
                           Field(discriminator="type")]
 
 
@@ -326,7 +326,7 @@ def _load_json(frame: str) -> Any:
     return data
 
 
-def _parse(frame: str | bytes, adapter: TypeAdapter, types: str) -> Any:
+def _parse(frame: str | bytes, adapter: TypeAdapter[Any], types: str) -> Any:
     if isinstance(frame, (bytes, bytearray, memoryview)):
         raise ProtocolError("expected a JSON text frame, got a binary frame")
     size = len(frame.encode("utf-8"))
@@ -345,9 +345,12 @@ def _parse(frame: str | bytes, adapter: TypeAdapter, types: str) -> Any:
 def parse_agent_message(frame: str | bytes) -> Hello | Status | RunStarted | StepMessage | \
         RunFinished | AgentError:
     """A message from an agent, validated; raises ProtocolError."""
-    return _parse(frame, _AGENT, _AGENT_TYPES)
+    message: Hello | Status | RunStarted | StepMessage | RunFinished | AgentError = _parse(
+        frame, _AGENT, _AGENT_TYPES)
+    return message
 
 
 def parse_server_message(frame: str | bytes) -> Welcome | Start | Abort | Ack | ServerError:
     """A message from the server, validated; raises ProtocolError."""
-    return _parse(frame, _SERVER, _SERVER_TYPES)
+    message: Welcome | Start | Abort | Ack | ServerError = _parse(frame, _SERVER, _SERVER_TYPES)
+    return message

@@ -1,0 +1,148 @@
+"""The test profiles: which stored program each runs, its stimulus, and its step table.
+
+A profile's step table is data the agent, the server and the engine share: the steps the
+controller's stored program executes, in order (the program sources the lab uploads run the
+same table; the simulator interprets those sources). The accelerometer profile computes its
+rates from the controller variable RADIUS, which the capture sets before `EXEC acctst`;
+`Profile.steps(radius_m)` computes the same table.
+
+Values are in the controller's user units with the stored programs' MUNIT: degrees, deg/s.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from app.contracts.units import STANDARD_GRAVITY_M_S2
+
+# The controller variable the acctst program reads its radius from (metres).
+RADIUS_VARIABLE = "RADIUS"
+# User variables the stored programs declare (VAR), with their power-up values.
+PROGRAM_VARIABLES: dict[str, float] = {
+    RADIUS_VARIABLE: 0.1,  # acctst: mounting radius of the accelerometer, metres
+    "GMAX": 2.5,           # acctst: top centripetal acceleration, g (ADXL345 at +-2 g saturates)
+}
+# What the stored programs set before their first step: the ramp's acceleration, the wait
+# after arrival for the transient to die down, and the speed of position (MOVA) moves.
+PROGRAM_ACCEL_DPS2 = 1000.0
+PROGRAM_SETTLE_S = 0.5
+PROGRAM_MOVE_RATE_DPS = 90.0
+
+
+@dataclass(frozen=True)
+class PlannedStep:
+    """One step as the run records it.
+
+    A rate step holds `commanded_rate_dps` for `dwell_s` (after the ramp and the
+    controller's settle time). An azimuth step moves to `stop_angle_deg` and pauses there for
+    `dwell_s`; the controller reports a commanded rate of 0 for it (a position move).
+    """
+
+    commanded_rate_dps: float
+    dwell_s: float
+    stop_angle_deg: float | None = None
+
+
+StepTable = Callable[[Mapping[str, float]], tuple[PlannedStep, ...]]
+
+
+def _rate_table(rates_dps: list[float], dwell_s: float, zero_dwell_s: float
+                ) -> tuple[PlannedStep, ...]:
+    """A rate staircase framed by zero-rate dwells (noise and Allan-variance data)."""
+    return (PlannedStep(0.0, zero_dwell_s),
+            *(PlannedStep(float(rate), dwell_s) for rate in rates_dps),
+            PlannedStep(0.0, zero_dwell_s))
+
+
+def gyrtst2p(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
+    """The paper's gyro test: -2500..+2500 deg/s in 50 steps of 100 deg/s (0 is the frame)."""
+    rates_dps = [float(rate) for rate in range(-2500, 2501, 100) if rate != 0]
+    return _rate_table(rates_dps, dwell_s=3.0, zero_dwell_s=10.0)
+
+
+def gyrfine(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
+    """Fine gyro profile for the +-440 deg/s outputs: -500..+500 deg/s in 41 steps of 25."""
+    return _rate_table([float(rate) for rate in range(-500, 501, 25)], dwell_s=3.0,
+                       zero_dwell_s=10.0)
+
+
+def acctst(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
+    """Centripetal staircase at RADIUS metres: 20 steps equally spaced in g, up to GMAX g."""
+    radius_m, gmax_g = variables[RADIUS_VARIABLE], variables["GMAX"]
+    if not (radius_m > 0 and gmax_g > 0):
+        raise ValueError(f"acctst needs RADIUS > 0 m and GMAX > 0 g, got {radius_m}, {gmax_g}")
+    n_steps = 20
+    rates_dps = [
+        math.degrees(math.sqrt(k / n_steps * gmax_g * STANDARD_GRAVITY_M_S2 / radius_m))
+        for k in range(1, n_steps + 1)
+    ]
+    return _rate_table(rates_dps, dwell_s=3.0, zero_dwell_s=10.0)
+
+
+def azimuth(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
+    """The paper's Table III validation: stops at 0, 180, 0, 360, 180, 0 degrees, 2 s each."""
+    stops_deg = (0.0, 180.0, 0.0, 360.0, 180.0, 0.0)
+    return tuple(PlannedStep(0.0, 2.0, angle) for angle in stops_deg)
+
+
+def quick(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
+    """A short profile for demos and tests."""
+    return _rate_table([-300.0, -200.0, -100.0, 100.0, 200.0, 300.0], dwell_s=1.0,
+                       zero_dwell_s=2.0)
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    program: str            # the controller's stored program, started with `EXEC <program>`
+    stimulus: str           # "rate" | "centripetal" | "azimuth" (app.contracts.rundir.STIMULI)
+    needs_radius: bool
+    table: StepTable
+
+    @property
+    def description(self) -> str:
+        return " ".join((self.table.__doc__ or "").split())
+
+    def steps(self, radius_m: float | None = None) -> tuple[PlannedStep, ...]:
+        """The step table a run of this profile executes (at `radius_m` if it needs one)."""
+        variables = dict(PROGRAM_VARIABLES)
+        if self.needs_radius:
+            variables[RADIUS_VARIABLE] = check_radius(self.name, radius_m)
+        return self.table(variables)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready form with the nominal step table, for the server's profiles table.
+
+        A profile that needs a radius shows its table at the controller's power-up RADIUS.
+        """
+        nominal_radius_m = PROGRAM_VARIABLES[RADIUS_VARIABLE] if self.needs_radius else None
+        return {"name": self.name, "program": self.program, "stimulus": self.stimulus,
+                "needs_radius": self.needs_radius, "description": self.description,
+                "nominal_radius_m": nominal_radius_m,
+                "steps": [asdict(step) for step in self.steps(nominal_radius_m)]}
+
+
+def check_radius(profile_name: str, radius_m: float | None) -> float:
+    if not (isinstance(radius_m, (int, float)) and math.isfinite(radius_m) and radius_m > 0):
+        raise ValueError(f"profile {profile_name!r} needs the mounting radius: expected a "
+                         f"positive number of metres, got {radius_m!r}")
+    return float(radius_m)
+
+
+PROFILES: dict[str, Profile] = {p.name: p for p in (
+    Profile("gyrtst2p", "gyrtst2p", "rate", False, gyrtst2p),
+    Profile("gyrfine", "gyrfine", "rate", False, gyrfine),
+    Profile("acctst", "acctst", "centripetal", True, acctst),
+    Profile("azimuth", "azimuth", "azimuth", False, azimuth),
+    Profile("quick", "quick", "rate", False, quick),
+)}
+
+
+def get_profile(name: str) -> Profile:
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise ValueError(f"unknown profile {name!r}; expected one of "
+                         f"{', '.join(PROFILES)}") from None
