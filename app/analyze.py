@@ -14,12 +14,14 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from app.calibration import ALGORITHM_VERSION, CalibrationError, calibrate_run
 from app.calibration.engine import METHODS
 from app.calibration.stimulus import STIMULUS_KIND, STIMULUS_UNIT
+from app.contracts.calibration import ChannelCalibration
 from app.contracts.rundir import RunData, RunDirError, read_run_dir
 
 
@@ -49,7 +51,9 @@ def json_line(path: Path, key: str) -> str:
     return str(path)
 
 
-def calibration_document(run: RunData, results: list[dict], method: str) -> dict:
+def calibration_document(run: RunData, results: list[dict[str, Any]],
+                         method: str) -> dict[str, Any]:
+    """calibration.json: the run's identity and each channel's record (to_dict())."""
     header = run.header
     return {
         "format": "wimucal-calibration/1",
@@ -72,100 +76,102 @@ def calibration_document(run: RunData, results: list[dict], method: str) -> dict
     }
 
 
-def _fmt(value, digits: int = 4) -> str:
-    if value is None:
-        return "n/a"
-    if isinstance(value, dict):
-        return f"{value['value']:.{digits}g} ± {value['stderr']:.2g}"
-    return f"{value:.{digits}g}" if isinstance(value, float) else str(value)
+def _fmt(value: float | None, digits: int = 4) -> str:
+    return "n/a" if value is None else f"{value:.{digits}g}"
 
 
-def report_markdown(document: dict, skipped: list[str]) -> str:
+def _channels(document: dict[str, Any]) -> list[ChannelCalibration]:
+    return [ChannelCalibration.from_dict(c) for c in document["channels"]]
+
+
+def report_markdown(document: dict[str, Any], skipped: list[str]) -> str:
     lines = [f"# Calibration of {document['device_serial']} ({document['stimulus']} run)", "",
              f"Method: {document['method']}; algorithm {document['algorithm_version']}; "
              f"model {document['model']['formula']} (raw -> {document['stimulus_unit']}).", ""]
     lines += ["| channel | role | zero offset [lsb] | sensitivity [lsb/unit] | range | "
               "nonlinearity max/rms [%FS] | asymmetry [%] | chi2/dof | steps used | excluded |",
               "|---|---|---|---|---|---|---|---|---|---|"]
-    for c in document["channels"]:
+    channels = _channels(document)
+    for c in channels:
         lines.append(
-            f"| {c['channel']} | {c['role']} "
-            f"| {c['zero_offset_lsb']:.3f} ± {c['zero_offset_stderr']:.2g} "
-            f"| {c['sensitivity']:.5g} ± {c['sensitivity_stderr']:.2g} "
-            f"| {c['range_min']:g} .. {c['range_max']:g} {c['unit']} "
-            f"| {_fmt(c['nonlinearity_pct_fs'], 3)} / {_fmt(c['nonlinearity_rms_pct_fs'], 3)} "
-            f"| {_fmt(c['asymmetry_pct'], 3)} | {c['chi2']:.1f}/{c['dof']} | {c['n_steps_used']} "
-            f"| {len(c['steps_excluded'])} |")
+            f"| {c.channel} | {c.role} "
+            f"| {c.zero_offset_lsb:.3f} ± {c.zero_offset_stderr:.2g} "
+            f"| {c.sensitivity:.5g} ± {c.sensitivity_stderr:.2g} "
+            f"| {c.range_min:g} .. {c.range_max:g} {c.unit} "
+            f"| {_fmt(c.nonlinearity_pct_fs, 3)} / {_fmt(c.nonlinearity_rms_pct_fs, 3)} "
+            f"| {_fmt(c.asymmetry_pct, 3)} | {c.chi2:.1f}/{c.dof} | {c.n_steps_used} "
+            f"| {len(c.steps_excluded)} |")
     lines.append("")
-    for c in document["channels"]:
+    for c in channels:
         extras = []
-        if c.get("bias"):
-            extras.append(f"bias vs datasheet zero {c['bias']['value']:.3g} ± "
-                          f"{c['bias']['stderr']:.2g} {c['bias']['unit']}")
-        if c.get("cross_axis_pct"):
-            extras.append(f"cross-axis {_fmt(c['cross_axis_pct'], 3)} % of "
-                          f"{c['cross_axis_pct']['reference_channel']}")
-        if c.get("gain_ratio_440_2000"):
-            extras.append(f"gain ratio 440/2000 {_fmt(c['gain_ratio_440_2000'], 5)}")
-        if c.get("noise"):
-            n = c["noise"]
-            extras.append(f"random walk {n['random_walk']:.3g} {n['random_walk_unit']} "
-                          f"(tau 1 s), bias instability {n['bias_instability']:.3g} "
-                          f"{n['bias_instability_unit']} at tau {n['bias_instability_tau_s']:.3g} s"
+        if c.bias is not None:
+            extras.append(f"bias vs datasheet zero {c.bias.value:.3g} ± "
+                          f"{c.bias.stderr:.2g} {c.bias.unit}")
+        if c.cross_axis_pct is not None:
+            extras.append(f"cross-axis {_fmt(c.cross_axis_pct.value, 3)} ± "
+                          f"{_fmt(c.cross_axis_pct.stderr, 2)} % of "
+                          f"{c.cross_axis_pct.reference_channel}")
+        if c.gain_ratio_440_2000 is not None:
+            extras.append(f"gain ratio 440/2000 {_fmt(c.gain_ratio_440_2000.value, 5)} ± "
+                          f"{_fmt(c.gain_ratio_440_2000.stderr, 2)}")
+        if c.noise is not None:
+            n = c.noise
+            extras.append(f"random walk {n.random_walk:.3g} {n.random_walk_unit} "
+                          f"(tau 1 s), bias instability {n.bias_instability:.3g} "
+                          f"{n.bias_instability_unit} at tau {n.bias_instability_tau_s:.3g} s"
                           + (" (upper bound: dwell too short)"
-                             if n["bias_instability_bounded_by_dwell"] else ""))
-        if c.get("radius"):
+                             if n.bias_instability_bounded_by_dwell else ""))
+        if c.radius is not None:
             extras.append(f"radius tolerance share of sensitivity variance "
-                          f"{100 * c['radius']['radius_share_of_variance']:.1f} %")
-        excluded = ", ".join(f"{e['index']} ({e['reason']})" for e in c["steps_excluded"])
+                          f"{100 * c.radius.radius_share_of_variance:.1f} %")
+        excluded = ", ".join(f"{e.index} ({e.reason})" for e in c.steps_excluded)
         if excluded:
             extras.append(f"excluded steps: {excluded}")
-        lines += [f"## {c['channel']}", ""] + [f"- {e}" for e in extras] + [""]
+        lines += [f"## {c.channel}", ""] + [f"- {e}" for e in extras] + [""]
     if skipped:
         lines += [f"Not calibrated (not excited by a {document['stimulus']} run): "
                   f"{', '.join(skipped)}.", ""]
     return "\n".join(lines)
 
 
-def response_html(document: dict) -> str:
+def response_html(document: dict[str, Any]) -> str:
     """One figure per channel: step means with the fit and linear range, and the residuals."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
     parts = []
-    for number, c in enumerate(document["channels"]):
-        steps = c["steps"]
+    for number, c in enumerate(_channels(document)):
         fig = make_subplots(rows=2, cols=1, shared_xaxes=True, row_heights=[0.7, 0.3],
                             vertical_spacing=0.06,
-                            subplot_titles=(f"{c['channel']}: response", "residual from the fit"))
+                            subplot_titles=(f"{c.channel}: response", "residual from the fit"))
         for used, name, symbol in ((True, "used", "circle"), (False, "excluded", "x")):
-            group = [s for s in steps if s["used"] == used]
+            group = [s for s in c.steps if s.used == used]
             if not group:
                 continue
-            text = [f"step {s['index']}: n={s['n']}, glitches={s['glitches']}"
-                    + (f", {s['excluded_reason']}" if s["excluded_reason"] else "") for s in group]
-            x = [s["stimulus"] for s in group]
-            fig.add_trace(go.Scatter(x=x, y=[s["mean_lsb"] for s in group], mode="markers",
+            text = [f"step {s.index}: n={s.n}, glitches={s.glitches}"
+                    + (f", {s.excluded_reason}" if s.excluded_reason else "") for s in group]
+            x = [s.stimulus for s in group]
+            fig.add_trace(go.Scatter(x=x, y=[s.mean_lsb for s in group], mode="markers",
                                      name=f"{name} steps", marker={"symbol": symbol},
                                      error_y={"type": "data",
-                                              "array": [s["stderr_lsb"] for s in group]},
+                                              "array": [s.stderr_lsb for s in group]},
                                      text=text), row=1, col=1)
-            fig.add_trace(go.Scatter(x=x, y=[s["residual_lsb"] for s in group], mode="markers",
+            fig.add_trace(go.Scatter(x=x, y=[s.residual_lsb for s in group], mode="markers",
                                      name=f"{name} residual", marker={"symbol": symbol},
                                      showlegend=False, text=text), row=2, col=1)
-        xs = np.array([s["stimulus"] for s in steps])
+        xs = np.array([s.stimulus for s in c.steps])
         line_x = np.array([xs.min(), xs.max()])
-        fig.add_trace(go.Scatter(x=line_x, y=c["zero_offset_lsb"] + c["sensitivity"] * line_x,
+        fig.add_trace(go.Scatter(x=line_x, y=c.zero_offset_lsb + c.sensitivity * line_x,
                                  mode="lines", name="WLS fit"), row=1, col=1)
         for row in (1, 2):
-            fig.add_vrect(x0=c["range_min"], x1=c["range_max"], fillcolor="green", opacity=0.08,
+            fig.add_vrect(x0=c.range_min, x1=c.range_max, fillcolor="green", opacity=0.08,
                           line_width=0, row=row, col=1)
         fig.update_xaxes(title_text=f"stimulus [{document['stimulus_unit']}] "
                                     "(shaded: linear range)", row=2, col=1)
         fig.update_yaxes(title_text="code [lsb]", row=1, col=1)
         fig.update_yaxes(title_text="lsb", row=2, col=1)
-        fig.update_layout(height=650, title=f"{document['device_serial']} {c['channel']}: "
-                          f"{c['zero_offset_lsb']:.2f} lsb + {c['sensitivity']:.5g} lsb/unit * x")
+        fig.update_layout(height=650, title=f"{document['device_serial']} {c.channel}: "
+                          f"{c.zero_offset_lsb:.2f} lsb + {c.sensitivity:.5g} lsb/unit * x")
         parts.append(fig.to_html(full_html=False, include_plotlyjs=(number == 0)))
     return ("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>wimucal response "
             f"{document['device_serial']}</title></head><body>\n" + "\n".join(parts)
@@ -207,10 +213,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(results[0] if args.channel else results, indent=2))
     else:
-        for c in results:
-            print(f"{c['channel']:12s} "
-                  f"offset {c['zero_offset_lsb']:9.3f} ± {c['zero_offset_stderr']:.2g} lsb"
-                  f"  sensitivity {c['sensitivity']:9.5f} ± {c['sensitivity_stderr']:.2g}"
-                  f"  range {c['range_min']:g}..{c['range_max']:g} {c['unit']}")
+        for c in calibrations:
+            print(f"{c.channel:12s} "
+                  f"offset {c.zero_offset_lsb:9.3f} ± {c.zero_offset_stderr:.2g} lsb"
+                  f"  sensitivity {c.sensitivity:9.5f} ± {c.sensitivity_stderr:.2g}"
+                  f"  range {c.range_min:g}..{c.range_max:g} {c.unit}")
         print(f"wrote {args.run_dir / 'calibration.json'}, report.md, response.html")
     return 0

@@ -26,6 +26,8 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
+from app.contracts.calibration import ChannelCalibration
+
 RUN_KINDS = ("calibration", "verification", "rerun")
 RUN_STATUSES = ("queued", "running", "completed", "aborted", "error")
 RUN_FINISHED = ("completed", "aborted", "error")
@@ -162,13 +164,18 @@ class Calibration(Base):
     zero_offset_lsb: Mapped[float | None] = mapped_column(Float)
     zero_offset_stderr: Mapped[float | None] = mapped_column(Float)
     nonlinearity_pct_fs: Mapped[float | None] = mapped_column(Float)
-    result: Mapped[dict[str, Any]]  # ChannelCalibration.to_dict(), the full record
+    result: Mapped[dict[str, Any]]  # the full record's JSON form (ChannelCalibration.to_dict())
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     created_by: Mapped[str] = mapped_column(String(128))
     qa_state: Mapped[str] = mapped_column(String(16), default="pending")
     run: Mapped[Run] = relationship(back_populates="calibrations")
     reviews: Mapped[list[CalibrationReview]] = relationship(
         back_populates="calibration", order_by="CalibrationReview.id")
+
+    @property
+    def record(self) -> ChannelCalibration:
+        """The engine's full record, typed (app.contracts.calibration)."""
+        return ChannelCalibration.from_dict(self.result)
 
 
 class CalibrationReview(Base):

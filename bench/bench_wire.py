@@ -46,13 +46,11 @@ def main() -> int:
         data = json.loads(as_lists)
         np.asarray(data["t_s"]), np.asarray(data["table_rate_dps"]), np.asarray(data["codes"])
 
-    rows = [{"encoding": "b64-le/1 (protocol)", "bytes": len(encoded),
-             "decode_ms": 1e3 * _median_s(decode_encoded)},
-            {"encoding": "JSON lists", "bytes": len(as_lists),
-             "decode_ms": 1e3 * _median_s(decode_lists)}]
+    encoded_ms, lists_ms = 1e3 * _median_s(decode_encoded), 1e3 * _median_s(decode_lists)
+    rows = [{"encoding": "b64-le/1 (protocol)", "bytes": len(encoded), "decode_ms": encoded_ms},
+            {"encoding": "JSON lists", "bytes": len(as_lists), "decode_ms": lists_ms}]
     print_table(rows, ["encoding", "bytes", "decode_ms"])
-    saving = 1 - rows[0]["bytes"] / rows[1]["bytes"]
-    print(f"b64-le/1 is {100 * saving:.0f} % smaller and decodes "
-          f"{rows[1]['decode_ms'] / rows[0]['decode_ms']:.1f}x faster (medians of {REPEATS})")
+    print(f"b64-le/1 is {100 * (1 - len(encoded) / len(as_lists)):.0f} % smaller and decodes "
+          f"{lists_ms / encoded_ms:.1f}x faster (medians of {REPEATS})")
     write_results("wire", {"samples": N_SAMPLES, "channels": len(CHANNELS), "rows": rows})
     return 0

@@ -11,14 +11,12 @@ range_max; outside them the output is no longer linear (or saturated).
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
-
 import numpy as np
 
+from app.contracts.calibration import ChannelCalibration
 
-def apply(calibration: Mapping[str, Any], codes: np.ndarray) -> np.ndarray:
-    """Codes of one channel -> physical units, with that channel's calibration dict."""
-    offset_lsb = float(calibration["zero_offset_lsb"])
-    sensitivity = float(calibration["sensitivity"])
-    return (np.asarray(codes, dtype=np.float64) - offset_lsb) / sensitivity
+
+def apply(calibration: ChannelCalibration, codes: np.ndarray) -> np.ndarray:
+    """Codes of one channel -> physical units, with that channel's calibration."""
+    return ((np.asarray(codes, dtype=np.float64) - calibration.zero_offset_lsb)
+            / calibration.sensitivity)

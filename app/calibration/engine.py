@@ -6,11 +6,21 @@ then the figures that compare channels (cross-axis, gain ratio of the two gyro o
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
-from typing import Any
+import math
 
 import numpy as np
 
+from app.contracts.calibration import (
+    ALIGNED,
+    CROSS_AXIS,
+    Bias,
+    ChannelCalibration,
+    CrossAxis,
+    Estimate,
+    ExcludedStep,
+    GainRatio,
+    StepResult,
+)
 from app.contracts.rundir import RunData
 
 from .datasheet import channel_axis_family, datasheet_conversion
@@ -21,14 +31,7 @@ from .linear_range import (
     robust_linear_range,
     slope_threshold_range,
 )
-from .metrics import (
-    Estimate,
-    asymmetry_pct,
-    bias_input_units,
-    nonlinearity_pct_fs,
-    radius_share,
-    ratio,
-)
+from .metrics import asymmetry_pct, bias_input_units, nonlinearity_pct_fs, radius_share, ratio
 from .noise import allan_noise
 from .step_stats import StepStats, glitch_mask, step_statistics
 from .stimulus import STIMULUS_KIND, STIMULUS_UNIT, step_stimulus
@@ -39,76 +42,14 @@ MIN_STEPS = 3
 # A gyro output's axis and range are both in its name; these are the two ranges.
 GAIN_RATIO_FAMILIES = ("gyro_440", "gyro_2000")
 
-MODEL = {
-    "direction": "raw -> physical",
-    "formula": "physical = (code - zero_offset_lsb) / sensitivity",
-    "apply": "app.calibration.apply(calibration, codes)",
-}
-
 
 class CalibrationError(ValueError):
     """The run cannot be calibrated as asked (wrong stimulus, too few usable steps, ...)."""
 
 
-@dataclass
-class ChannelCalibration:
-    channel: str
-    unit: str
-    kind: str
-    stimulus: str
-    role: str                       # "aligned" (sensing axis on the stimulus) or "cross-axis"
-    method: str
-    threshold: float | None
-    zero_offset_lsb: float
-    zero_offset_stderr: float
-    sensitivity: float              # lsb per input unit
-    sensitivity_stderr: float
-    offset_sensitivity_covariance: float
-    range_min: float
-    range_max: float
-    nonlinearity_pct_fs: float | None
-    nonlinearity_rms_pct_fs: float | None
-    asymmetry_pct: float | None
-    asymmetry_stderr: float | None
-    chi2: float
-    dof: int
-    n_steps_used: int
-    steps_excluded: list[dict[str, Any]]
-    steps: list[dict[str, Any]]
-    bias: dict[str, Any] | None
-    noise: dict[str, Any] | None
-    radius: dict[str, Any] | None
-    sample_rate_hz: float
-    range_from_channel: str | None = None   # set when the range was borrowed (see below)
-    cross_axis_pct: dict[str, Any] | None = None
-    gain_ratio_440_2000: dict[str, Any] | None = None
-    model: dict[str, str] = field(default_factory=lambda: dict(MODEL))
-    algorithm_version: str = ALGORITHM_VERSION
-
-    @property
-    def sensitivity_estimate(self) -> Estimate:
-        return Estimate(self.sensitivity, self.sensitivity_stderr)
-
-    def to_dict(self) -> dict[str, Any]:
-        data = asdict(self)
-        data["sensitivity_unit"] = f"lsb/({self.unit})"
-        safe: dict[str, Any] = _json_safe(data)
-        return safe
-
-
-def _json_safe(value: Any) -> Any:
-    """NaN and inf are not JSON: they become null."""
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (float, np.floating)):
-        return float(value) if np.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
+def _finite(value: float) -> float | None:
+    """The record holds no NaN or infinity (they are not JSON): a missing figure is None."""
+    return float(value) if math.isfinite(value) else None
 
 
 def run_stimuli(run: RunData) -> tuple[np.ndarray, list[str]]:
@@ -156,20 +97,21 @@ def zero_dwell(x: np.ndarray, codes: list[np.ndarray], in_range: np.ndarray) -> 
 
 
 def step_table(run: RunData, x: np.ndarray, sources: list[str], stats: list[StepStats],
-               fit: LineFit, linear: LinearRange) -> list[dict[str, Any]]:
+               fit: LineFit, linear: LinearRange) -> tuple[StepResult, ...]:
     residual = np.array([s.mean_lsb for s in stats]) - fit.predict(x)
-    return [{"index": step.index, "stimulus": float(x[i]), "stimulus_source": sources[i],
-             "mean_lsb": s.mean_lsb,
-             "std_lsb": s.std_lsb, "stderr_lsb": s.stderr_lsb, "n": s.n, "glitches": s.glitches,
-             "saturated": s.saturated, "residual_lsb": float(residual[i]),
-             "used": bool(linear.in_range[i]), "excluded_reason": linear.excluded.get(i)}
-            for i, (step, s) in enumerate(zip(run.steps, stats, strict=True))]
+    return tuple(
+        StepResult(index=step.index, stimulus=float(x[i]), stimulus_source=sources[i],
+                   mean_lsb=_finite(s.mean_lsb), std_lsb=_finite(s.std_lsb),
+                   stderr_lsb=_finite(s.stderr_lsb), n=s.n, glitches=s.glitches,
+                   saturated=s.saturated, residual_lsb=_finite(residual[i]),
+                   used=bool(linear.in_range[i]), excluded_reason=linear.excluded.get(i))
+        for i, (step, s) in enumerate(zip(run.steps, stats, strict=True)))
 
 
 def borrowed_range(stats: list[StepStats], reference: ChannelCalibration) -> LinearRange:
     """The reference channel's linear range, for a channel whose own response is too small
     to find one (a cross-axis output under the slope rule: its local slopes are all noise)."""
-    used = np.array([s["used"] for s in reference.steps])
+    used = np.array([s.used for s in reference.steps])
     linear = LinearRange(in_range=used & np.array([not s.saturated for s in stats]))
     for i in np.flatnonzero(~linear.in_range):
         linear.excluded[int(i)] = ("saturated" if stats[i].saturated
@@ -209,9 +151,8 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
     bias = None
     if nominal is not None:
         b = bias_input_units(offset, sensitivity, nominal[0])
-        bias = {"value": b.value, "stderr": b.stderr, "unit": channel.unit,
-                "relative_to_lsb": nominal[0],
-                "meaning": "zero-input reading, in input units, of the datasheet zero code"}
+        bias = Bias(value=b.value, stderr=b.stderr, unit=channel.unit,
+                    relative_to_lsb=nominal[0])
     sample_rate_hz = float(run.header["sample_rate_hz"])
     dwell = zero_dwell(x, codes, used)
     noise = (allan_noise((dwell - dwell.mean()) / fit.sensitivity, sample_rate_hz, channel.unit)
@@ -224,7 +165,7 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
             radius = radius_share(sensitivity, float(run.header["radius_m"]), float(tolerance_m))
     return ChannelCalibration(
         channel=name, unit=channel.unit, kind=channel.kind, stimulus=run.header["stimulus"],
-        role="cross-axis", method=method,
+        role=CROSS_AXIS, method=method,
         threshold=(threshold if threshold is not None else DEFAULT_SLOPE_THRESHOLD)
         if method == "slope" else None,
         zero_offset_lsb=offset.value, zero_offset_stderr=offset.stderr,
@@ -235,13 +176,14 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
         nonlinearity_rms_pct_fs=nonlinearity[1] if nonlinearity else None,
         asymmetry_pct=asymmetry.value if asymmetry else None,
         asymmetry_stderr=asymmetry.stderr if asymmetry else None,
-        chi2=fit.chi2, dof=fit.dof, n_steps_used=int(used.sum()),
-        steps_excluded=[{"index": run.steps[i].index, "reason": reason}
-                        for i, reason in sorted(linear.excluded.items())],
+        chi2=float(fit.chi2), dof=fit.dof, n_steps_used=int(used.sum()),
+        steps_excluded=tuple(ExcludedStep(run.steps[i].index, reason)
+                             for i, reason in sorted(linear.excluded.items())),
         steps=step_table(run, x, sources, stats, fit, linear), bias=bias, noise=noise,
         radius=radius,
         sample_rate_hz=sample_rate_hz,
-        range_from_channel=range_of.channel if range_of is not None else None)
+        range_from_channel=range_of.channel if range_of is not None else None,
+        algorithm_version=ALGORITHM_VERSION)
 
 
 def aligned_axis(run: RunData, calibrations: list[ChannelCalibration], family: str) -> str:
@@ -256,40 +198,42 @@ def aligned_axis(run: RunData, calibrations: list[ChannelCalibration], family: s
     return largest
 
 
-def compare_channels(run: RunData, calibrations: list[ChannelCalibration]) -> None:
-    """Fill role, cross-axis % (of the same family's aligned channel) and 440/2000 gain ratio."""
-    by_name = {c.channel: c for c in calibrations}
+def compare_channels(run: RunData,
+                     calibrations: list[ChannelCalibration]) -> list[ChannelCalibration]:
+    """Role, cross-axis % (of the same family's aligned channel) and 440/2000 gain ratio."""
     families = {channel_axis_family(c.channel)[1] for c in calibrations}
+    compared = list(calibrations)
     for family in families:
         axis = aligned_axis(run, calibrations, family)
         reference = next((c for c in calibrations
                           if channel_axis_family(c.channel) == (axis, family)), None)
-        for c in calibrations:
+        for i, c in enumerate(compared):
             c_axis, c_family = channel_axis_family(c.channel)
             if c_family != family:
                 continue
             if c_axis == axis:
-                c.role = "aligned"
-            else:
-                # Its sensitivity here is the coupling from the aligned axis, not its own
-                # scale: figures in its own input units or of its own span would be nonsense.
-                c.bias = c.noise = None
-                c.nonlinearity_pct_fs = c.nonlinearity_rms_pct_fs = None
-                c.asymmetry_pct = c.asymmetry_stderr = None
-                if reference is not None:
-                    share = ratio(c.sensitivity_estimate, reference.sensitivity_estimate)
-                    c.cross_axis_pct = {"value": 100 * share.value,
-                                        "stderr": 100 * share.stderr,
-                                        "reference_channel": reference.channel}
+                compared[i] = c.replace(role=ALIGNED)
+                continue
+            # Its sensitivity here is the coupling from the aligned axis, not its own scale:
+            # figures in its own input units or of its own span would be nonsense.
+            cross_axis = None
+            if reference is not None:
+                share = ratio(c.sensitivity_estimate, reference.sensitivity_estimate)
+                cross_axis = CrossAxis(100 * share.value, 100 * share.stderr, reference.channel)
+            compared[i] = c.replace(bias=None, noise=None, nonlinearity_pct_fs=None,
+                                    nonlinearity_rms_pct_fs=None, asymmetry_pct=None,
+                                    asymmetry_stderr=None, cross_axis_pct=cross_axis)
+    by_name = {c.channel: i for i, c in enumerate(compared)}
     for axis in ("x", "y", "z"):
-        fine = by_name.get(f"gyro_{axis}_440")
-        coarse = by_name.get(f"gyro_{axis}_2000")
-        if fine is None or coarse is None or fine.role != "aligned":
+        fine_i, coarse_i = by_name.get(f"gyro_{axis}_440"), by_name.get(f"gyro_{axis}_2000")
+        if fine_i is None or coarse_i is None or compared[fine_i].role != ALIGNED:
             continue  # a cross-axis response is too small for a meaningful ratio
+        fine, coarse = compared[fine_i], compared[coarse_i]
         gain = ratio(fine.sensitivity_estimate, coarse.sensitivity_estimate)
-        fine.gain_ratio_440_2000 = coarse.gain_ratio_440_2000 = {
-            "value": gain.value, "stderr": gain.stderr,
-            "channels": [fine.channel, coarse.channel]}
+        ratio_record = GainRatio(gain.value, gain.stderr, (fine.channel, coarse.channel))
+        compared[fine_i] = fine.replace(gain_ratio_440_2000=ratio_record)
+        compared[coarse_i] = coarse.replace(gain_ratio_440_2000=ratio_record)
+    return compared
 
 
 def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | None = None,
@@ -309,7 +253,8 @@ def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | No
                 f"({STIMULUS_UNIT[run.header['stimulus']]})")
     if channels is None:
         channels = [c.name for c in run.channels if c.kind == kind]
-    calibrations, unresolved = [], {}
+    calibrations: list[ChannelCalibration] = []
+    unresolved: dict[str, CalibrationError] = {}
     for name in channels:
         try:
             calibrations.append(calibrate_channel(run, name, x, sources, method=method,
@@ -332,5 +277,4 @@ def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | No
                                               range_of=reference))
     order = {name: i for i, name in enumerate(channels)}
     calibrations.sort(key=lambda c: order[c.channel])
-    compare_channels(run, calibrations)
-    return calibrations
+    return compare_channels(run, calibrations)

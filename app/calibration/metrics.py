@@ -1,18 +1,11 @@
 """Figures of merit of a fitted line (definitions in docs/architecture.md)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
-
 import numpy as np
 
+from app.contracts.calibration import Estimate, RadiusShare
+
 from .fit import wls_line
-
-
-@dataclass(frozen=True)
-class Estimate:
-    value: float
-    stderr: float
 
 
 def nonlinearity_pct_fs(residual_lsb: np.ndarray, sensitivity: float, range_min: float,
@@ -62,15 +55,15 @@ def bias_input_units(offset: Estimate, sensitivity: Estimate,
 
 
 def radius_share(sensitivity: Estimate, radius_m: float,
-                 radius_tolerance_m: float) -> dict[str, Any]:
+                 radius_tolerance_m: float) -> RadiusShare:
     """Share of the sensitivity variance that a radius error brings.
 
     x is proportional to r, so a radius error dr scales the fitted sensitivity by dr / r.
     """
     radius_stderr = abs(sensitivity.value) * radius_tolerance_m / radius_m
-    total = np.hypot(sensitivity.stderr, radius_stderr)
-    return {"radius_m": radius_m, "radius_tolerance_m": radius_tolerance_m,
-            "sensitivity_stderr_from_radius": float(radius_stderr),
-            "sensitivity_stderr_total": float(total),
-            "radius_share_of_variance": (float(radius_stderr ** 2 / total ** 2)
-                                         if total > 0 else 0.0)}
+    total = float(np.hypot(sensitivity.stderr, radius_stderr))
+    return RadiusShare(radius_m=radius_m, radius_tolerance_m=radius_tolerance_m,
+                       sensitivity_stderr_from_radius=float(radius_stderr),
+                       sensitivity_stderr_total=total,
+                       radius_share_of_variance=(float(radius_stderr ** 2 / total ** 2)
+                                                 if total > 0 else 0.0))

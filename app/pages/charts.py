@@ -8,6 +8,7 @@ from __future__ import annotations
 import plotly.graph_objects as go
 from markupsafe import Markup
 
+from app.contracts.calibration import ChannelCalibration, StepResult
 from app.pages.progress import step_durations_s
 
 INK, SOFT, ACCENT = "#0b0f14", "#2e3a46", "#0b4f9c"
@@ -139,60 +140,56 @@ def step_means(points: list[tuple[int, float, float | None, float | None]],
     return figure
 
 
-def _split_steps(result: dict) -> tuple[list[dict], list[dict]]:
-    steps = result.get("steps") or []
-    return [s for s in steps if s.get("used")], [s for s in steps if not s.get("used")]
+def _split_steps(record: ChannelCalibration) -> tuple[list[StepResult], list[StepResult]]:
+    return [s for s in record.steps if s.used], [s for s in record.steps if not s.used]
 
 
-def _stimulus_title(result: dict) -> str:
-    unit = result.get("unit", "")
+def _stimulus_title(record: ChannelCalibration) -> str:
+    unit = record.unit
     return {"rate": f"table rate (stimulus, {unit})",
             "centripetal": f"centripetal acceleration (stimulus, {unit})"}.get(
-                str(result.get("stimulus")), f"stimulus ({unit})")
+                record.stimulus, f"stimulus ({unit})")
 
 
-def response_curve(result: dict) -> go.Figure:
+def response_curve(record: ChannelCalibration) -> go.Figure:
     """Step means against stimulus, the fitted line over the linear range, excluded steps."""
-    used, excluded = _split_steps(result)
-    figure = go.Figure(layout=_layout(_stimulus_title(result), "step mean (lsb)"))
-    low, high = result.get("range_min"), result.get("range_max")
-    if low is not None and high is not None:
-        figure.add_vrect(x0=low, x1=high, fillcolor="rgba(11,79,156,0.08)", line_width=0,
-                         layer="below", annotation_text="linear range",
-                         annotation_position="top left")
-    figure.add_scatter(x=[s["stimulus"] for s in used], y=[s["mean_lsb"] for s in used],
+    used, excluded = _split_steps(record)
+    figure = go.Figure(layout=_layout(_stimulus_title(record), "step mean (lsb)"))
+    low, high = record.range_min, record.range_max
+    figure.add_vrect(x0=low, x1=high, fillcolor="rgba(11,79,156,0.08)", line_width=0,
+                     layer="below", annotation_text="linear range",
+                     annotation_position="top left")
+    figure.add_scatter(x=[s.stimulus for s in used], y=[s.mean_lsb for s in used],
                        mode="markers", name="used in the fit",
-                       error_y=dict(type="data", array=[s.get("std_lsb") or 0 for s in used],
+                       error_y=dict(type="data", array=[s.std_lsb or 0 for s in used],
                                     color=SOFT),
                        marker=dict(size=10, color=ACCENT, line=dict(color=INK, width=1)))
     if excluded:
         figure.add_scatter(
-            x=[s["stimulus"] for s in excluded], y=[s["mean_lsb"] for s in excluded],
+            x=[s.stimulus for s in excluded], y=[s.mean_lsb for s in excluded],
             mode="markers", name="excluded",
             marker=dict(size=13, symbol="x", color="#a1120b"),
-            text=[f"step {s['index']}: {s.get('excluded_reason') or 'excluded'}"
-                  for s in excluded], hovertemplate="%{text}<extra></extra>")
-    offset, sensitivity = result.get("zero_offset_lsb"), result.get("sensitivity")
-    if low is not None and high is not None and offset is not None and sensitivity is not None:
-        figure.add_scatter(x=[low, high], y=[offset + sensitivity * low,
-                                             offset + sensitivity * high],
-                           mode="lines", name="weighted least-squares fit",
-                           line=dict(color=INK, width=2))
+            text=[f"step {s.index}: {s.excluded_reason or 'excluded'}" for s in excluded],
+            hovertemplate="%{text}<extra></extra>")
+    offset, sensitivity = record.zero_offset_lsb, record.sensitivity
+    figure.add_scatter(x=[low, high], y=[offset + sensitivity * low, offset + sensitivity * high],
+                       mode="lines", name="weighted least-squares fit",
+                       line=dict(color=INK, width=2))
     return figure
 
 
-def residuals(result: dict) -> go.Figure:
+def residuals(record: ChannelCalibration) -> go.Figure:
     """Step mean minus the fitted line, for every step (excluded ones marked)."""
-    used, excluded = _split_steps(result)
-    figure = go.Figure(layout=_layout(_stimulus_title(result), "residual (lsb)"))
+    used, excluded = _split_steps(record)
+    figure = go.Figure(layout=_layout(_stimulus_title(record), "residual (lsb)"))
     figure.add_hline(y=0, line=dict(color=INK, width=1))
-    figure.add_scatter(x=[s["stimulus"] for s in used], y=[s["residual_lsb"] for s in used],
+    figure.add_scatter(x=[s.stimulus for s in used], y=[s.residual_lsb for s in used],
                        mode="markers", name="used in the fit",
-                       error_y=dict(type="data", array=[s.get("stderr_lsb") or 0 for s in used],
+                       error_y=dict(type="data", array=[s.stderr_lsb or 0 for s in used],
                                     color=SOFT),
                        marker=dict(size=10, color=ACCENT, line=dict(color=INK, width=1)))
     if excluded:
-        figure.add_scatter(x=[s["stimulus"] for s in excluded],
-                           y=[s["residual_lsb"] for s in excluded], mode="markers",
+        figure.add_scatter(x=[s.stimulus for s in excluded],
+                           y=[s.residual_lsb for s in excluded], mode="markers",
                            name="excluded", marker=dict(size=13, symbol="x", color="#a1120b"))
     return figure

@@ -58,7 +58,8 @@ def _csv(session: Session, calibrations: list[Calibration]) -> str:
     writer = csv.DictWriter(out, fieldnames=CSV_FIELDS, lineterminator="\n")
     writer.writeheader()
     for c in calibrations:
-        row = {key: c.result.get(key) for key in CSV_FIELDS}
+        record = c.record.to_dict()
+        row = {key: record.get(key) for key in CSV_FIELDS}
         row.update(version=c.version, method=c.method, threshold=c.threshold,
                    qa_state=c.qa_state, outcome=judge_calibration(c, limit_set).outcome)
         writer.writerow(row)

@@ -14,7 +14,7 @@ from app.services.limits import ALIGNED, NO_LIMIT, QUANTITIES, LimitSet, worst
 
 def role(calibration: Calibration) -> str:
     """"aligned" or "cross-axis", as the engine decided for the channel."""
-    return calibration.result.get("role") or ALIGNED
+    return calibration.role or ALIGNED
 
 
 def display_order(calibration: Calibration) -> tuple:
@@ -26,7 +26,7 @@ def display_order(calibration: Calibration) -> tuple:
 
 def calibration_values(calibration: Calibration) -> dict[str, float | None]:
     values = {q: getattr(calibration, q, None) for q in QUANTITIES}
-    values["asymmetry_pct"] = calibration.result.get("asymmetry_pct")
+    values["asymmetry_pct"] = calibration.record.asymmetry_pct
     return values
 
 

@@ -173,7 +173,7 @@ class ValueRow:
 
 
 def value_rows(judged: JudgedCalibration, limit_set: LimitSet) -> list[ValueRow]:
-    c, result = judged.calibration, judged.calibration.result
+    c, record = judged.calibration, judged.calibration.record
     nominal = datasheet_conversion(c.channel) or (None, None)
     unit, channel_role = c.unit, role(c)
 
@@ -185,31 +185,28 @@ def value_rows(judged: JudgedCalibration, limit_set: LimitSet) -> list[ValueRow]
                  judged.outcomes.get("zero_offset_lsb"), limit("zero_offset_lsb")),
         ValueRow("Sensitivity", c.sensitivity, c.sensitivity_stderr, f"lsb/({unit})",
                  nominal[1], judged.outcomes.get("sensitivity"), limit("sensitivity")),
-        ValueRow("Linear range from", result.get("range_min"), None, unit),
-        ValueRow("Linear range to", result.get("range_max"), None, unit),
+        ValueRow("Linear range from", record.range_min, None, unit),
+        ValueRow("Linear range to", record.range_max, None, unit),
         ValueRow("Nonlinearity", c.nonlinearity_pct_fs, None, "% FS", None,
                  judged.outcomes.get("nonlinearity_pct_fs"), limit("nonlinearity_pct_fs")),
-        ValueRow("Asymmetry S+/S−", result.get("asymmetry_pct"),
-                 result.get("asymmetry_stderr"), "%", None,
+        ValueRow("Asymmetry S+/S−", record.asymmetry_pct, record.asymmetry_stderr, "%", None,
                  judged.outcomes.get("asymmetry_pct"), limit("asymmetry_pct")),
     ]
-    bias = result.get("bias")
-    if bias:
-        rows.append(ValueRow("Bias at datasheet zero", bias.get("value"),
-                             bias.get("stderr"), bias.get("unit", unit)))
-    for key, label in (("gain_ratio_440_2000", "Gain ratio 440/2000"),
-                       ("cross_axis_pct", "Cross-axis response")):
-        extra = result.get(key)
-        if extra:
-            rows.append(ValueRow(label, extra.get("value"), extra.get("stderr"),
-                                 "%" if key == "cross_axis_pct" else ""))
-    noise = result.get("noise") or {}
-    if noise.get("random_walk") is not None:
-        rows.append(ValueRow("Random walk (τ = 1 s)", noise["random_walk"], None,
-                             noise.get("random_walk_unit", "")))
-    if noise.get("bias_instability") is not None:
-        rows.append(ValueRow("Bias instability", noise["bias_instability"],
-                             None, noise.get("bias_instability_unit", "")))
+    if record.bias is not None:
+        rows.append(ValueRow("Bias at datasheet zero", record.bias.value, record.bias.stderr,
+                             record.bias.unit))
+    if record.gain_ratio_440_2000 is not None:
+        gain = record.gain_ratio_440_2000
+        rows.append(ValueRow("Gain ratio 440/2000", gain.value, gain.stderr, ""))
+    if record.cross_axis_pct is not None:
+        cross = record.cross_axis_pct
+        rows.append(ValueRow("Cross-axis response", cross.value, cross.stderr, "%"))
+    if record.noise is not None:
+        noise = record.noise
+        rows.append(ValueRow("Random walk (τ = 1 s)", noise.random_walk, None,
+                             noise.random_walk_unit))
+        rows.append(ValueRow("Bias instability", noise.bias_instability, None,
+                             noise.bias_instability_unit))
     return rows
 
 
@@ -245,6 +242,6 @@ def detail_page(session: Session, run_id: int, calibration_id: int | None) -> De
     page.versions = [judge_calibration(c, limit_set) for c in run.calibrations
                      if c.channel == chosen.channel]
     page.values = value_rows(page.selected, limit_set)
-    page.response_figure = charts.figure_json(charts.response_curve(chosen.result))
-    page.residual_figure = charts.figure_json(charts.residuals(chosen.result))
+    page.response_figure = charts.figure_json(charts.response_curve(chosen.record))
+    page.residual_figure = charts.figure_json(charts.residuals(chosen.record))
     return page

@@ -37,16 +37,14 @@ def _store(session: Session, run: Run, method: str, threshold: float | None,
         .where(Calibration.run_id == run.id).group_by(Calibration.channel)).all())
     stored = []
     for result in results:
-        record = result.to_dict()
-        channel = record["channel"]
         calibration = Calibration(
-            run_id=run.id, channel=channel, version=latest.get(channel, 0) + 1, method=method,
-            threshold=threshold, algorithm_version=str(record["algorithm_version"]),
-            unit=record["unit"], role=record["role"], sensitivity=record.get("sensitivity"),
-            sensitivity_stderr=record.get("sensitivity_stderr"),
-            zero_offset_lsb=record.get("zero_offset_lsb"),
-            zero_offset_stderr=record.get("zero_offset_stderr"),
-            nonlinearity_pct_fs=record.get("nonlinearity_pct_fs"), result=record,
+            run_id=run.id, channel=result.channel,
+            version=latest.get(result.channel, 0) + 1, method=method, threshold=threshold,
+            algorithm_version=result.algorithm_version, unit=result.unit, role=result.role,
+            sensitivity=result.sensitivity, sensitivity_stderr=result.sensitivity_stderr,
+            zero_offset_lsb=result.zero_offset_lsb,
+            zero_offset_stderr=result.zero_offset_stderr,
+            nonlinearity_pct_fs=result.nonlinearity_pct_fs, result=result.to_dict(),
             created_by=user, qa_state="pending")
         session.add(calibration)
         stored.append(calibration)

@@ -48,7 +48,7 @@ def decode_cursor(cursor: str | None) -> int:
 
 def _record(review: CalibrationReview, calibration: Calibration, run: Run, device: Device,
             station: Station) -> dict[str, Any]:
-    result = calibration.result
+    record = calibration.record
     return {
         "record_id": review.id, "event": review.state,
         "reviewed_at": review.created_at.isoformat(), "reviewer": review.reviewer,
@@ -62,9 +62,9 @@ def _record(review: CalibrationReview, calibration: Calibration, run: Run, devic
         "sensitivity_stderr": calibration.sensitivity_stderr,
         "zero_offset_lsb": calibration.zero_offset_lsb,
         "zero_offset_stderr": calibration.zero_offset_stderr,
-        "range_min": result.get("range_min"), "range_max": result.get("range_max"),
+        "range_min": record.range_min, "range_max": record.range_max,
         "nonlinearity_pct_fs": calibration.nonlinearity_pct_fs,
-        "asymmetry_pct": result.get("asymmetry_pct"),
+        "asymmetry_pct": record.asymmetry_pct,
         "calibrated_at": calibration.created_at.isoformat(), "run_id": run.id,
         "run_kind": run.kind, "run_created_at": run.created_at.isoformat(),
         "station": station.name, "profile": run.profile_name,

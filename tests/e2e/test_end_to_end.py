@@ -73,7 +73,9 @@ def test_a_run_started_through_the_api_is_stored_calibrated_and_exported(server,
         again = qa.get("/api/v1/export/calibrations",
                        params={"since": page["next_cursor"], "limit": 100}).json()
         assert again["records"] == [] and again["next_cursor"] == page["next_cursor"]
-    assert agent.spool_files() == []  # every message acknowledged, nothing left to resend
+    # Every message acknowledged, nothing left to resend. The server has stored run_finished
+    # when the API reports the run finished; its ack reaches the agent's spool a moment later.
+    wait_until(lambda: agent.spool_files() == [], 30, "the spool to empty")
 
 
 def test_a_server_killed_mid_run_loses_and_duplicates_no_step(server, station_stack):

@@ -153,12 +153,12 @@ def run_unit(seed: int, methods=("robust", "slope")) -> list[UnitResult]:
     results = []
     for method in methods:
         cal = calibrate_run(run, method=method, channels=[CHANNEL])[0]
-        used = np.array([s["used"] for s in cal.steps])
+        used = np.array([s.used for s in cal.steps])
         low, high = _end_offsets(used, true_range)
         # The engine's range and weights on the noise-free means: with a cubic inside the range
         # the best line depends on the weights, and the weights' own noise is not white noise
         # of the means. The bound itself uses the true sigmas.
-        stderr = np.array([s["stderr_lsb"] for s in cal.steps])
+        stderr = np.array([s.stderr_lsb for s in cal.steps], dtype=float)
         true_fit = wls_line(RATES_DPS[used], true_mean[used], stderr[used])
         crb = wls_line(RATES_DPS[used], true_mean[used], true_sigma[used]).covariance
         results.append(UnitResult(

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from app.calibration import CalibrationError, apply, calibrate_run
+from app.calibration import CalibrationError, ChannelCalibration, apply, calibrate_run
 from app.calibration.datasheet import channel_axis_family
 from tests.app.calibration.montecarlo import make_unit, simulate_run
 
@@ -50,8 +50,8 @@ def test_cross_axis_is_the_misalignment(unit_run, calibrations):
         expected = (100 * truth.gyro_misalignment[row, 2]
                     * truth.channels[c.channel].sensitivity_lsb_per_unit
                     / truth.channels["gyro_z_440"].sensitivity_lsb_per_unit)
-        assert c.cross_axis_pct["reference_channel"] == "gyro_z_440"
-        assert c.cross_axis_pct["value"] == pytest.approx(expected, abs=0.05)
+        assert c.cross_axis_pct.reference_channel == "gyro_z_440"
+        assert c.cross_axis_pct.value == pytest.approx(expected, abs=0.05)
 
 
 def test_gain_ratio_of_the_two_outputs(unit_run, calibrations):
@@ -59,7 +59,7 @@ def test_gain_ratio_of_the_two_outputs(unit_run, calibrations):
     ratio = calibrations["gyro_z_440"].gain_ratio_440_2000
     expected = (truth.channels["gyro_z_440"].sensitivity_lsb_per_unit
                 / truth.channels["gyro_z_2000"].sensitivity_lsb_per_unit)
-    assert ratio["value"] == pytest.approx(expected, rel=5e-3)
+    assert ratio.value == pytest.approx(expected, rel=5e-3)
     assert calibrations["gyro_x_440"].gain_ratio_440_2000 is None
 
 
@@ -81,10 +81,16 @@ def test_to_dict_is_the_documented_json(calibrations):
 
 
 def test_apply_is_the_inverse_of_the_line(calibrations):
-    d = calibrations["gyro_z_440"].to_dict()
+    c = calibrations["gyro_z_440"]
     rate_dps = np.array([-100.0, 0.0, 250.0])
-    codes = d["zero_offset_lsb"] + d["sensitivity"] * rate_dps
-    np.testing.assert_allclose(apply(d, codes), rate_dps)
+    codes = c.zero_offset_lsb + c.sensitivity * rate_dps
+    np.testing.assert_allclose(apply(c, codes), rate_dps)
+
+
+def test_the_record_round_trips_through_json(calibrations):
+    for c in calibrations.values():
+        text = json.dumps(c.to_dict(), allow_nan=False)
+        assert ChannelCalibration.from_dict(json.loads(text)) == c
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -128,8 +134,8 @@ def test_centripetal_run_reports_the_radius_share():
                   [Channel("acc_x", "accelerometer", "g")], steps)
     c = calibrate_run(run, radius_tolerance_m=0.0005)[0]
     assert c.sensitivity == pytest.approx(sens, rel=2e-3)
-    assert c.radius["sensitivity_stderr_from_radius"] == pytest.approx(sens * 0.005, rel=2e-3)
-    assert 0.9 < c.radius["radius_share_of_variance"] < 1.0  # 0.5 mm of 100 mm dominates
+    assert c.radius.sensitivity_stderr_from_radius == pytest.approx(sens * 0.005, rel=2e-3)
+    assert 0.9 < c.radius.radius_share_of_variance < 1.0  # 0.5 mm of 100 mm dominates
 
 
 def test_channel_names():

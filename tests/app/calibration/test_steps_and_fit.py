@@ -3,15 +3,10 @@ import numpy as np
 import pytest
 
 from app.calibration.fit import wls_line
-from app.calibration.metrics import (
-    Estimate,
-    asymmetry_pct,
-    nonlinearity_pct_fs,
-    radius_share,
-    ratio,
-)
+from app.calibration.metrics import asymmetry_pct, nonlinearity_pct_fs, radius_share, ratio
 from app.calibration.step_stats import glitch_mask, rounding_error_lsb, step_statistics
 from app.calibration.stimulus import centripetal_g, dwell_rate_dps
+from app.contracts.calibration import Estimate
 
 
 def noisy(mean, sigma, n=400, seed=0):
@@ -98,8 +93,8 @@ def test_ratio_and_radius_share():
     r = ratio(Estimate(4.0, 0.04), Estimate(2.0, 0.0))
     assert (r.value, r.stderr) == pytest.approx((2.0, 0.02))
     share = radius_share(Estimate(256.0, 0.1), radius_m=0.1, radius_tolerance_m=0.0001)
-    assert share["sensitivity_stderr_from_radius"] == pytest.approx(0.256)
-    assert share["radius_share_of_variance"] == pytest.approx(0.256 ** 2 / (0.256 ** 2 + 0.01))
+    assert share.sensitivity_stderr_from_radius == pytest.approx(0.256)
+    assert share.radius_share_of_variance == pytest.approx(0.256 ** 2 / (0.256 ** 2 + 0.01))
 
 
 @pytest.mark.parametrize("reported, commanded, expected", [
