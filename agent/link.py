@@ -10,18 +10,25 @@ Status messages are not spooled: while offline only the latest is kept, and it i
 soon as the link is back. The link reconnects with capped, jittered exponential backoff
 until `stop()`, or until the server refuses the station for good (bad token, protocol
 version, another connection with the same token), which sets `fatal_reason`.
+
+Over wss:// the server's certificate is verified (agent.tls: the system's store, or the lab
+CA in `ca_file` alone); a certificate that fails verification is fatal too, with a message
+saying what to fix. The URL's scheme is never changed: no fallback to ws://.
 """
 from __future__ import annotations
 
 import logging
 import random
+import ssl
 import threading
 from collections.abc import Callable
+from pathlib import Path
 
 from websockets.exceptions import ConnectionClosed, InvalidURI, WebSocketException
 from websockets.sync.client import ClientConnection, connect
 
 from agent.spool import Spool
+from agent.tls import TlsConfigError, client_context, describe_failure
 from app.contracts.protocol import (
     FATAL_CLOSE_CODES,
     PROTOCOL_VERSION,
@@ -48,8 +55,18 @@ class Link:
                  station_name: str | None = None, software_version: str = "",
                  active_run_id: Callable[[], int | None] = lambda: None,
                  backoff_initial_s: float = 0.2, backoff_max_s: float = 5.0,
-                 open_timeout_s: float = 5.0, ping_interval_s: float = 5.0) -> None:
+                 open_timeout_s: float = 5.0, ping_interval_s: float = 5.0,
+                 ca_file: Path | None = None) -> None:
+        """Raises agent.tls.TlsConfigError for an unusable `ca_file`, or one given for a
+        ws:// URL (a CA file means the lab wants TLS: plain ws:// would ignore it)."""
         self.url = url
+        self.ca_file = ca_file
+        self._ssl: ssl.SSLContext | None = None
+        if url.startswith("wss://"):
+            self._ssl = client_context(ca_file)
+        elif ca_file is not None:
+            raise TlsConfigError(f"a CA file ({ca_file}) is for a server reached over TLS, "
+                                 f"but {url} is plain ws://: give the server as https://")
         self.token = token
         self.spool = spool
         self.on_command = on_command
@@ -125,12 +142,22 @@ class Link:
     def _connect_once(self) -> bool:
         """One connection's life; True if the server welcomed us."""
         try:
-            ws = connect(self.url, open_timeout=self.open_timeout_s,
+            ws = connect(self.url, ssl=self._ssl, open_timeout=self.open_timeout_s,
                          ping_interval=self.ping_interval_s,
                          ping_timeout=2 * self.ping_interval_s, close_timeout=2.0)
         except InvalidURI as exc:
             self.fatal_reason = f"bad server URL {self.url!r}: {exc}"
             log.error("%s", self.fatal_reason)
+            return False
+        except ssl.SSLCertVerificationError as exc:
+            # Before OSError (its base): retrying cannot fix whom we trust.
+            self.fatal_reason = describe_failure(exc, self.url, self.ca_file)
+            log.error("%s", self.fatal_reason)
+            return False
+        except ssl.SSLError as exc:
+            # E.g. a plain-http server on that port: a deployment fault, but one a restart of
+            # the server (or its proxy) can mend, so keep trying.
+            log.warning("TLS handshake with %s failed: %s (does it serve https?)", self.url, exc)
             return False
         except (OSError, TimeoutError, WebSocketException) as exc:
             log.info("cannot reach %s: %s", self.url, exc)

@@ -1,11 +1,18 @@
 """`wimucal agent`: connect this station to the server and run what it asks until Ctrl-C.
 
-    wimucal agent --server http://lab-server:8000 --token T \\
-                  --turntable /dev/ttyUSB0 --base-station /dev/ttyUSB1 [--data-dir D]
+    wimucal agent --server https://lab-server:8443 --token T [--ca-file lab-ca.pem] \\
+                  --turntable /dev/serial/by-id/usb-FTDI_...-port0 \\
+                  --base-station /dev/serial/by-id/usb-..._Base-if00 [--data-dir D]
 
-The token may come from WIMUCAL_STATION_TOKEN instead, to keep it out of `ps`. Exit status:
-0 after Ctrl-C / SIGTERM, 2 when the server refuses the station for good (the reason is
-printed).
+--server, --token, --turntable, --base-station, --ca-file and --station-name may come from
+the environment instead (WIMUCAL_SERVER, WIMUCAL_STATION_TOKEN, WIMUCAL_TURNTABLE,
+WIMUCAL_BASE_STATION, WIMUCAL_CA_FILE, WIMUCAL_STATION_NAME): a service's environment file
+(deploy/env/agent.env.example), which also keeps the token out of `ps`. An https:// server's
+certificate is verified against the system's store, or against the lab CA alone given a CA
+file (agent.tls). Ports are best given by their /dev/serial/by-id/ names: a /dev/ttyUSB<n>
+name is accepted with a warning naming its stable link. Exit status: 0 after Ctrl-C /
+SIGTERM, 2 when the server refuses the station for good or its certificate fails
+verification (the reason is printed).
 """
 from __future__ import annotations
 
@@ -18,7 +25,9 @@ import threading
 from pathlib import Path
 from urllib.parse import urlsplit, urlunsplit
 
+from agent.devices.port_names import replug_advice
 from agent.station import StationAgent
+from agent.tls import TlsConfigError
 from app.contracts.protocol import PROTOCOL_VERSION
 
 AGENT_PATH = "/agent/ws"
@@ -34,20 +43,34 @@ def agent_url(server: str) -> str:
     return urlunsplit((scheme, parts.netloc, path, parts.query, ""))
 
 
+def _from_env(parser: argparse.ArgumentParser, flag: str, env: str, help_text: str,
+              required: bool = True, **options) -> None:
+    """A flag whose default is $env (a service's environment file sets them all); required
+    when neither is given. An empty variable counts as unset."""
+    default = os.environ.get(env) or None
+    parser.add_argument(flag, default=default, required=required and default is None,
+                        help=f"{help_text} (default: ${env})", **options)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--server", required=True,
-                        help="the server's address, e.g. http://lab-server:8000")
-    parser.add_argument("--token", default=os.environ.get("WIMUCAL_STATION_TOKEN"),
-                        help="the station token (`wimucal station add`); default: "
-                             "$WIMUCAL_STATION_TOKEN")
-    parser.add_argument("--turntable", required=True,
-                        help="turntable controller port: a device path or pyserial URL")
-    parser.add_argument("--base-station", required=True,
-                        help="WIMU base station port: a device path or pyserial URL")
+    _from_env(parser, "--server", "WIMUCAL_SERVER",
+              "the server's address, e.g. https://lab-server:8443")
+    _from_env(parser, "--token", "WIMUCAL_STATION_TOKEN",
+              "the station token (`wimucal station add`); better in the environment than "
+              "in `ps`", required=False)
+    _from_env(parser, "--turntable", "WIMUCAL_TURNTABLE",
+              "turntable controller port: a device path (best its /dev/serial/by-id/ name) "
+              "or pyserial URL")
+    _from_env(parser, "--base-station", "WIMUCAL_BASE_STATION",
+              "WIMU base station port: a device path (best its /dev/serial/by-id/ name) or "
+              "pyserial URL")
     parser.add_argument("--data-dir", type=Path, default=Path("agent-data"),
                         help="run directories and the upload spool (default: ./agent-data)")
-    parser.add_argument("--station-name", default=None,
-                        help="the station's name, checked against the token's station")
+    _from_env(parser, "--ca-file", "WIMUCAL_CA_FILE",
+              "PEM certificate of the lab CA that signed the server's certificate; only it "
+              "is trusted (unset: the system's store)", required=False, type=Path)
+    _from_env(parser, "--station-name", "WIMUCAL_STATION_NAME",
+              "the station's name, checked against the token's station", required=False)
     parser.add_argument("--log-level", default="INFO",
                         choices=("DEBUG", "INFO", "WARNING", "ERROR"))
 
@@ -64,8 +87,16 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"wimucal agent: {exc}", file=sys.stderr)
         return 2
-    agent = StationAgent(url, args.token, args.turntable, args.base_station, args.data_dir,
-                         station_name=args.station_name)
+    try:
+        agent = StationAgent(url, args.token, args.turntable, args.base_station, args.data_dir,
+                             station_name=args.station_name, ca_file=args.ca_file)
+    except TlsConfigError as exc:
+        print(f"wimucal agent: {exc}", file=sys.stderr)
+        return 2
+    for port in (args.turntable, args.base_station):
+        advice = replug_advice(port)
+        if advice:
+            logging.getLogger(__name__).warning("%s", advice)
     stopping = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stopping.set())

@@ -23,6 +23,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "user": ("app.user_cli:user", "add users (operator, qa, admin)"),
     "station": ("app.user_cli:station", "add or revoke stations and their agent tokens"),
     "token": ("app.user_cli:token", "create or revoke read-only API tokens"),
+    "backup": ("app.backup_cli:backup", "copy the server's SQLite database and files while it "
+               "runs"),
+    "restore": ("app.backup_cli:restore", "put a backup back into a (stopped) server's data dir"),
+    "db": ("app.db_cli", "the database schema: upgrade it to this version's"),
 }
 
 

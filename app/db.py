@@ -1,7 +1,9 @@
 """Database engine, sessions and migrations: SQLite (embedded default) or PostgreSQL by URL.
 
 Only Alembic migrations create the schema; `prepare_database` upgrades to head on start or
-raises `DatabaseNotReady` with a message saying what to do.
+raises `DatabaseNotReady` with a message saying what to do: `wimucal db upgrade` for an
+older schema, the newer wimucal (or the backup taken before that upgrade) for a schema this
+code does not know. Downgrades are not offered: a migration may drop what cannot come back.
 """
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
+from alembic.util.exc import CommandError
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
@@ -62,20 +65,36 @@ def upgrade_database(database_url: str) -> None:
     command.upgrade(alembic_config(database_url), "head")
 
 
-def _revisions(engine: Engine, database_url: str) -> tuple[str | None, str | None]:
-    head = ScriptDirectory.from_config(alembic_config(database_url)).get_current_head()
+def schema_revisions(engine: Engine, database_url: str) -> tuple[str | None, str, bool]:
+    """(the database's revision or None when empty, the code's head, whether the code knows
+    the database's revision: False for a schema a newer wimucal wrote)."""
+    script = ScriptDirectory.from_config(alembic_config(database_url))
     with engine.connect() as connection:
         current = MigrationContext.configure(connection).get_current_revision()
-    return current, head
+    try:
+        known = current is None or script.get_revision(current) is not None
+    except CommandError:
+        known = False
+    return current, script.get_current_head() or "", known
+
+
+def _newer_schema(safe_url: str, current: str | None, head: str) -> DatabaseNotReady:
+    return DatabaseNotReady(
+        f"the database {safe_url} is at schema revision {current}, which this wimucal (schema "
+        f"{head}) does not know: a newer wimucal upgraded it. Run that version, or restore "
+        "the backup taken before the upgrade (docs/deploy.md, Upgrades).")
 
 
 def prepare_database(engine: Engine, database_url: str, *, migrate: bool) -> None:
     """Bring the schema to head (migrate=True) or check it is there; raise DatabaseNotReady."""
     safe_url = engine.url.render_as_string(hide_password=True)
     try:
-        if migrate:
+        current, head, known = schema_revisions(engine, database_url)
+        if not known:
+            raise _newer_schema(safe_url, current, head)
+        if migrate and current != head:
             upgrade_database(database_url)
-        current, head = _revisions(engine, database_url)
+            current, head, known = schema_revisions(engine, database_url)
     except SQLAlchemyError as exc:
         raise DatabaseNotReady(f"cannot use the database {safe_url}: {exc.__class__.__name__}: "
                                f"{exc}. Check WIMUCAL_DATABASE_URL and that the server "
@@ -83,5 +102,6 @@ def prepare_database(engine: Engine, database_url: str, *, migrate: bool) -> Non
     if current != head:
         raise DatabaseNotReady(
             f"the database {safe_url} is at schema revision {current or '(empty)'}, the code "
-            f"needs {head}. Upgrade it with `WIMUCAL_DATABASE_URL=... alembic upgrade head` "
-            "or start with WIMUCAL_MIGRATE_ON_START=true.")
+            f"needs {head}. Back it up (`wimucal backup DEST`, or pg_dump), then upgrade it "
+            "with `wimucal db upgrade` (same WIMUCAL_DATABASE_URL or --database-url), or "
+            "start with WIMUCAL_MIGRATE_ON_START=true (docs/deploy.md, Upgrades).")

@@ -41,6 +41,12 @@ class Settings(BaseSettings):
                             f"value of {MIN_SECRET_KEY_CHARS}+ characters in production.")
     session_max_age_s: int = Field(8 * 3600, gt=0, description="Lifetime of a browser "
                                    "session in seconds (one working shift).")
+    tls_certfile: Path | None = Field(None, description="PEM certificate (chain) for "
+                                      "HTTPS; with tls_keyfile, `wimucal serve` terminates "
+                                      "TLS itself. Leave both unset behind a reverse proxy "
+                                      "that does (docs/deploy.md).")
+    tls_keyfile: Path | None = Field(None, description="PEM private key of tls_certfile, "
+                                     "unencrypted, readable by the service user only.")
     session_cookie_secure: bool | None = Field(None, description="Send the session cookie "
                                                "over HTTPS only; unset means true in "
                                                "production and false in development "
@@ -50,6 +56,10 @@ class Settings(BaseSettings):
     def _derive_and_check(self) -> Settings:
         if not self.database_url:
             self.database_url = f"sqlite:///{(self.data_dir / 'wimucal.db').as_posix()}"
+        if (self.tls_certfile is None) != (self.tls_keyfile is None):
+            raise ValueError("WIMUCAL_TLS_CERTFILE and WIMUCAL_TLS_KEYFILE go together: give "
+                             "both for HTTPS, or neither (plain HTTP, or behind a reverse "
+                             "proxy that terminates TLS)")
         if self.session_cookie_secure is None:
             self.session_cookie_secure = self.environment == "production"
         if self.environment == "production" and (self.secret_key == DEVELOPMENT_SECRET or
@@ -58,6 +68,10 @@ class Settings(BaseSettings):
                              f"{MIN_SECRET_KEY_CHARS}+ characters in production, e.g. "
                              "`python -c 'import secrets; print(secrets.token_urlsafe())'`")
         return self
+
+    @property
+    def serves_tls(self) -> bool:
+        return self.tls_certfile is not None
 
     @property
     def is_sqlite(self) -> bool:

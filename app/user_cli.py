@@ -14,18 +14,12 @@ from types import SimpleNamespace
 
 from pydantic import ValidationError
 
+from app.cli_settings import add_database_arguments, database_settings
 from app.db import DatabaseNotReady, make_engine, make_session_factory, prepare_database
 from app.models import ROLES, TOKEN_SCOPES
 from app.services import ServiceError, audit, stations, tokens, users
-from app.settings import Settings
 
 ACTOR = "cli"  # the audit log's name for whoever holds a shell on the server
-
-
-def _database_arguments(parser: argparse.ArgumentParser) -> None:
-    fields = Settings.model_fields
-    parser.add_argument("--database-url", help=fields["database_url"].description)
-    parser.add_argument("--data-dir", help=fields["data_dir"].description)
 
 
 def _read_password(args: argparse.Namespace) -> str:
@@ -77,15 +71,14 @@ def _command(actions: dict[str, tuple[str, Callable, Callable]]) -> SimpleNamesp
         for name, (help_text, arguments, do) in actions.items():
             p = sub.add_parser(name, help=help_text, description=help_text)
             arguments(p)
-            _database_arguments(p)
+            add_database_arguments(p)
             p.set_defaults(_do=do)
     return SimpleNamespace(add_arguments=add_arguments, run=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     try:
-        settings = Settings(**{k: v for k in ("database_url", "data_dir")
-                               if (v := getattr(args, k)) is not None})
+        settings = database_settings(args)
         engine = make_engine(settings.database_url)
         try:
             prepare_database(engine, settings.database_url, migrate=settings.migrate_on_start)

@@ -3,9 +3,20 @@
 Implements interfaces.BaseStationReader. The port is opened with serial.serial_for_url, so a
 device path, a pty, `loop://` or `spy://...` all work. Packets-with-ack are acknowledged, as
 a TinyOS host must, or the mote would resend them.
+
+A port given by a link name (/dev/serial/by-id/..., a udev SYMLINK: agent.devices.port_names)
+that fails (EIO: the USB cable pulled, the adapter reset) is closed and reopened by that name
+for `replug_grace_s`: udev moves the link onto the re-enumerated adapter, and the stream goes
+on; the packets sent meanwhile are counted as lost. Only when the name stays unopenable for the
+whole grace does a read raise DeviceUnplugged, saying why. A device node (/dev/ttyUSB0, a pty)
+is never reopened: after a replug its name may be another device's (the turntable's adapter,
+someone else's pty), so its failure raises DeviceUnplugged at once, with the advice to use the
+by-id name.
 """
 from __future__ import annotations
 
+import logging
+import os
 import time
 
 import numpy as np
@@ -13,6 +24,9 @@ import serial
 
 from agent.devices import tinyos, wimu_packet
 from agent.devices.interfaces import DeviceError, DeviceUnplugged, PacketCounts, WimuSample
+from agent.devices.port_names import replug_advice
+
+log = logging.getLogger(__name__)
 
 # The Tyndall base station's virtual COM port; the rate means nothing on a pty or USB CDC.
 DEFAULT_BAUDRATE = 115200
@@ -21,13 +35,21 @@ DEFAULT_BAUDRATE = 115200
 _POLL_S = 0.01
 _READ_CHUNK_BYTES = 65536
 _SEQUENCE_MODULO = 65536
+# A USB adapter plugged back in is re-enumerated and its by-id link recreated by udev within
+# about a second. The grace is shorter than the capture's sample_timeout_s (2 s), so a run
+# that cannot go on ends for the unplug, not for the silence it causes.
+DEFAULT_REPLUG_GRACE_S = 1.5
+# How often a vanished port is tried again during the grace.
+_REOPEN_INTERVAL_S = 0.1
 
 
 class TinyOsBaseStation:
     """Read WIMU samples from a base station at `url`.
 
     Options: baudrate, am_type (the payload's AM type, default wimu_packet.WIMU_AM_TYPE),
-    protocol (tinyos.ProtocolBytes), mtu_bytes.
+    protocol (tinyos.ProtocolBytes), mtu_bytes, replug_grace_s (how long a link name is
+    reopened).
+    `reopens` counts the times the port came back after a failure.
 
     counts.rejected reasons: the deframer's ("crc", "short", "escape", "overlong"), the
     packet's ("protocol", "dispatch", "length", "am_type"), the range check's
@@ -40,19 +62,34 @@ class TinyOsBaseStation:
     def __init__(self, url: str, *, baudrate: int = DEFAULT_BAUDRATE,
                  am_type: int = wimu_packet.WIMU_AM_TYPE,
                  protocol: tinyos.ProtocolBytes = tinyos.TINYOS_2,
-                 mtu_bytes: int = tinyos.DEFAULT_MTU_BYTES):
+                 mtu_bytes: int = tinyos.DEFAULT_MTU_BYTES,
+                 replug_grace_s: float = DEFAULT_REPLUG_GRACE_S):
         self.url = url
         self.am_type = am_type
         self.protocol = protocol
         self.counts = PacketCounts()
+        self.replug_grace_s = replug_grace_s
+        self.reopens = 0
+        # Only a link names one device across replugs (see the module docstring).
+        self._reopens_by_name = os.path.islink(url)
+        self._baudrate = baudrate
         self._mtu_bytes = mtu_bytes
         self._deframer = tinyos.Deframer(mtu_bytes=mtu_bytes, drops=self.counts.rejected)
         self._last_sequence: dict[int, int] = {}
+        # While the port is gone: when it failed, why, and when it was last tried.
+        self._gone_since_s: float | None = None
+        self._gone_reason = ""
+        self._next_reopen_s = 0.0
         try:
-            self._port = serial.serial_for_url(url, baudrate=baudrate, timeout=_POLL_S)
+            self._port: serial.SerialBase | None = self._open()
         except (serial.SerialException, OSError, ValueError) as exc:
+            advice = replug_advice(url)
             raise DeviceError(f"cannot open base station port {url!r}: {exc} "
-                              "(expected a serial device path or a pyserial URL)") from exc
+                              "(expected a serial device path or a pyserial URL)"
+                              + (f"; {advice}" if advice else "")) from exc
+
+    def _open(self) -> serial.SerialBase:
+        return serial.serial_for_url(self.url, baudrate=self._baudrate, timeout=_POLL_S)
 
     def read_samples(self, timeout_s: float) -> list[WimuSample]:
         """Samples decoded from what arrives within timeout_s.
@@ -69,25 +106,77 @@ class TinyOsBaseStation:
     def discard_input(self) -> None:
         """Flush the port's input and start over: resync on the next flag, and forget the
         last sequence numbers, so the gap to the live stream is not counted as lost."""
-        try:
-            self._port.reset_input_buffer()
-        except (serial.SerialException, OSError) as exc:
-            raise DeviceUnplugged(f"base station port {self.url!r} went away: {exc}") from exc
+        if self._port is not None:
+            try:
+                self._port.reset_input_buffer()
+            except (serial.SerialException, OSError) as exc:
+                self._lose_port(exc)
         self._deframer = tinyos.Deframer(mtu_bytes=self._mtu_bytes, drops=self.counts.rejected)
         self._last_sequence.clear()
 
     def _read_available(self) -> bytes:
+        port = self._port or self._reopen()
+        if port is None:
+            time.sleep(_POLL_S)  # as long as a read of a quiet line would wait
+            return b""
         try:
-            data: bytes = self._port.read(1)  # waits up to _POLL_S for the first byte
+            data: bytes = port.read(1)  # waits up to _POLL_S for the first byte
             if data:
-                waiting = self._port.in_waiting
+                waiting = port.in_waiting
                 if waiting:
-                    data += self._port.read(min(waiting, _READ_CHUNK_BYTES))
+                    data += port.read(min(waiting, _READ_CHUNK_BYTES))
             return data
         except (serial.SerialException, OSError) as exc:
             # pyserial reports a closed pty master as "readiness to read but returned no
             # data" or EIO; a pulled USB adapter looks the same.
-            raise DeviceUnplugged(f"base station port {self.url!r} went away: {exc}") from exc
+            self._lose_port(exc)
+            return b""
+
+    def _lose_port(self, exc: Exception) -> None:
+        """The port failed: close it and start the replug grace (DeviceUnplugged at once for
+        a device node)."""
+        self._close_port()
+        self._gone_since_s = time.monotonic()
+        self._gone_reason = str(exc)
+        self._next_reopen_s = 0.0
+        if not self._reopens_by_name:
+            raise self._gone_for_good() from exc
+        log.warning("base station port %r failed (%s); reopening it for up to %g s",
+                    self.url, exc, self.replug_grace_s)
+
+    def _gone_for_good(self) -> DeviceUnplugged:
+        advice = replug_advice(self.url)
+        return DeviceUnplugged(f"base station port {self.url!r} went away: {self._gone_reason}"
+                               + (f"; {advice}" if advice else ""))
+
+    def _reopen(self) -> serial.SerialBase | None:
+        """The port opened again by its name, None while the grace lasts; DeviceUnplugged
+        once it is over."""
+        now_s = time.monotonic()
+        if self._gone_since_s is None:
+            raise DeviceError(f"base station port {self.url!r} was closed by its owner")
+        if not self._reopens_by_name:
+            raise self._gone_for_good()
+        if now_s < self._next_reopen_s:
+            return None
+        self._next_reopen_s = now_s + _REOPEN_INTERVAL_S
+        try:
+            self._port = self._open()
+        except (serial.SerialException, OSError, ValueError) as exc:
+            if now_s - self._gone_since_s >= self.replug_grace_s:
+                raise DeviceUnplugged(
+                    f"base station port {self.url!r} went away ({self._gone_reason}) and "
+                    f"could not be opened again within {self.replug_grace_s:g} s "
+                    f"({exc})") from exc
+            return None
+        # A frame cut by the unplug must not be glued to the new stream's first bytes; the
+        # sequence numbers are kept, so what the unit sent meanwhile is counted as lost.
+        self._deframer = tinyos.Deframer(mtu_bytes=self._mtu_bytes, drops=self.counts.rejected)
+        self.reopens += 1
+        log.warning("base station port %r reopened after %.2f s", self.url,
+                    now_s - self._gone_since_s)
+        self._gone_since_s = None
+        return self._port
 
     def decode(self, data: bytes) -> list[WimuSample]:
         """Feed raw bytes through deframer, packet parser and range check (no I/O)."""
@@ -140,13 +229,20 @@ class TinyOsBaseStation:
             self.counts.rejected["lost"] = self.counts.rejected.get("lost", 0) + lost
 
     def _write(self, data: bytes) -> None:
+        if self._port is None:
+            return  # an ack for a port that is gone: the next read reopens or gives up
         try:
             self._port.write(data)
         except (serial.SerialException, OSError) as exc:
-            raise DeviceUnplugged(f"base station port {self.url!r} went away: {exc}") from exc
+            self._lose_port(exc)
+
+    def _close_port(self) -> None:
+        port, self._port = self._port, None
+        if port is not None:
+            try:
+                port.close()
+            except Exception:  # noqa: BLE001 - closing a failed port must not raise
+                pass
 
     def close(self) -> None:
-        try:
-            self._port.close()
-        except Exception:  # noqa: BLE001 - close() must never raise (interface contract)
-            pass
+        self._close_port()

@@ -1,7 +1,8 @@
 """Real processes on loopback for end-to-end, fault and load tests: reusable helpers.
 
 - `ServerProcess`: `wimucal serve` on a free port with a given database URL; stop (SIGKILL,
-  as a crash) and start again on the same port and database.
+  as a crash) and start again on the same port and database; over HTTPS when given a
+  `TlsFiles` (tests/lab_tls.py).
 - `SimulatorProcess`: `wimucal simulate`, its ptys, truth file and control socket.
 - `AgentProcess`: `wimucal agent` for a station token, on a simulator's ports.
 - `create_station`, `api_client`: provision a station and a logged-in REST client directly
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import ssl
 import subprocess
 import sys
 from pathlib import Path
@@ -43,19 +45,26 @@ def _log_tail(path: Path, chars: int = 3000) -> str:
 class ServerProcess:
     """`wimucal serve` on 127.0.0.1, restartable on the same port and database."""
 
-    def __init__(self, database_url: str, data_dir: Path, port: int | None = None) -> None:
+    def __init__(self, database_url: str, data_dir: Path, port: int | None = None, *,
+                 tls=None) -> None:
         self.database_url = database_url
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.port = port or free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
+        self.url = f"{'https' if tls else 'http'}://127.0.0.1:{self.port}"
+        # What a client checks the server's certificate with (httpx's `verify`).
+        self.verify: ssl.SSLContext | bool = (
+            ssl.create_default_context(cafile=str(tls.ca_file)) if tls else True)
+        self.tls_args = (("--tls-certfile", str(tls.certfile), "--tls-keyfile",
+                          str(tls.keyfile)) if tls else ())
         self.log = self.data_dir / "server.log"
         self.process: subprocess.Popen | None = None
 
     def start(self) -> ServerProcess:
         self.process = subprocess.Popen(
             _wimucal("serve", "--host", "127.0.0.1", "--port", str(self.port),
-                     "--database-url", self.database_url, "--data-dir", str(self.data_dir)),
+                     "--database-url", self.database_url, "--data-dir", str(self.data_dir),
+                     *self.tls_args),
             cwd=PROJECT_ROOT, stdout=self.log.open("ab"), stderr=subprocess.STDOUT)
         wait_until(self._ready, START_TIMEOUT_S, f"the server on {self.url}")
         return self
@@ -65,7 +74,8 @@ class ServerProcess:
         if self.process.poll() is not None:
             raise AssertionError(f"the server exited: {_log_tail(self.log)}")
         try:
-            return httpx.get(self.url + "/openapi.json", timeout=2).status_code == 200
+            return httpx.get(self.url + "/openapi.json", timeout=2,
+                             verify=self.verify).status_code == 200
         except httpx.HTTPError:
             return False
 
@@ -106,14 +116,14 @@ class AgentProcess:
     """`wimucal agent` for one station, its token passed in the environment."""
 
     def __init__(self, server_url: str, token: str, ports: dict[str, str], data_dir: Path,
-                 station_name: str) -> None:
+                 station_name: str, extra_args: tuple[str, ...] = ()) -> None:
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.log = self.data_dir / "agent.log"
         self.process = subprocess.Popen(
             _wimucal("agent", "--server", server_url, "--turntable", ports["turntable"],
                      "--base-station", ports["base_station"], "--data-dir", str(self.data_dir),
-                     "--station-name", station_name),
+                     "--station-name", station_name, *extra_args),
             cwd=PROJECT_ROOT, env={**os.environ, "WIMUCAL_STATION_TOKEN": token},
             stdout=self.log.open("ab"), stderr=subprocess.STDOUT)
 
@@ -152,7 +162,7 @@ def api_client(server: ServerProcess, role: str = "operator",
             session.commit()
     finally:
         engine.dispose()
-    client = httpx.Client(base_url=server.url, timeout=30)
+    client = httpx.Client(base_url=server.url, timeout=30, verify=server.verify)
     client.cookies.set(sessions.SESSION_COOKIE, cookie)
     client.headers[csrf.CSRF_HEADER] = csrf.token_for(server.settings().secret_key, cookie)
     return client
