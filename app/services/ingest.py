@@ -8,6 +8,9 @@ storage failure that a later resend may get past.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.contracts.protocol import Reliable, RunFinished, RunStarted, StepMessage
@@ -36,8 +39,21 @@ def _check_owner(session: Session, station_name: str, run_id: int) -> None:
         raise StationRevoked(f"station {station_name!r} is revoked")
 
 
-def store(session_factory: sessionmaker[Session], station_name: str, message: Reliable) -> bool:
-    """Store one acknowledged-kind message; True if it changed anything, False for a resend."""
+@dataclass(frozen=True)
+class Stored:
+    """What storing a message did: `changed` is False for a resend of something stored.
+    `step_summary` is a new step's stored summary (per channel of the run's header, from the
+    database), which the live feed passes on: it holds no copy of its own that a server
+    restart could lose."""
+
+    changed: bool
+    step_summary: dict[str, Any] | None = None
+
+
+def store(session_factory: sessionmaker[Session], station_name: str,
+          message: Reliable) -> Stored:
+    """Store one acknowledged-kind message and commit."""
+    summary = None
     with session_factory() as session:
         _check_owner(session, station_name, message.run_id)
         if isinstance(message, RunStarted):
@@ -45,10 +61,11 @@ def store(session_factory: sessionmaker[Session], station_name: str, message: Re
             runs.mark_started(session, message.run_id, message.header)
         elif isinstance(message, StepMessage):
             t_s, table_rate_dps, codes = message.samples.arrays()
-            changed = runs.store_step(session, message.run_id, index=message.index,
-                                      commanded_rate_dps=message.commanded_rate_dps, t_s=t_s,
-                                      table_rate_dps=table_rate_dps, codes=codes,
-                                      extra=message.extra or None)
+            step = runs.store_step(session, message.run_id, index=message.index,
+                                   commanded_rate_dps=message.commanded_rate_dps, t_s=t_s,
+                                   table_rate_dps=table_rate_dps, codes=codes,
+                                   extra=message.extra or None)
+            changed, summary = step is not None, step.summary if step is not None else None
         elif isinstance(message, RunFinished):
             changed = runs.report_finished(session, message.run_id, station_name=station_name,
                                            outcome=message.outcome,
@@ -58,4 +75,4 @@ def store(session_factory: sessionmaker[Session], station_name: str, message: Re
         else:
             raise TypeError(f"{message.type!r} is not a stored message")
         session.commit()
-    return changed
+    return Stored(changed, summary)

@@ -114,8 +114,8 @@ def _channel_names(run: Run) -> list[str] | None:
 
 
 def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps: float,
-               t_s, table_rate_dps, codes, extra: dict | None = None) -> bool:
-    """Store one step; True if new, False if this exact step was already stored."""
+               t_s, table_rate_dps, codes, extra: dict | None = None) -> Step | None:
+    """Store one step; the new Step, or None if this exact step was already stored."""
     run = get_run(session, run_id)
     if not isinstance(index, int) or index < 0:
         raise Invalid(f"step index {index!r}: expected an integer >= 0")
@@ -129,7 +129,7 @@ def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps:
         if existing.content_sha256 != digest:
             raise Conflict(f"run {run_id} step {index} is already stored with different "
                            "samples; a step is stored once and never replaced")
-        return False
+        return None
     if run.status == "completed":  # kept, but version 1 of the calibrations was fitted without it
         audit.record(session, run.station.name, "station-report", f"run:{run_id}",
                      {"step": index, "note": "arrived after the run was completed and analysed; "
@@ -142,7 +142,7 @@ def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps:
     session.add(StepSamples(step_id=step.id, encoding=samples_codec.ENCODING,
                             data=samples_codec.encode(data)))
     session.flush()
-    return True
+    return step
 
 
 # Packet counts go into Integer columns: anything else in a header is not a count we keep.

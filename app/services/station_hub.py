@@ -89,7 +89,6 @@ class _Connection:
 class _RunLive:
     run_id: int
     station: str
-    channels: list[str] = field(default_factory=list)
     status: dict[str, Any] | None = None
     steps: list[dict[str, Any]] = field(default_factory=list)
     final: dict[str, Any] | None = None
@@ -122,14 +121,15 @@ def _topic(run_id: int | None, station: str | None) -> tuple[str, Any]:
     return ("run", run_id) if run_id is not None else ("station", station)
 
 
-def _step_event(message: StepMessage, channels: list[str]) -> dict[str, Any]:
-    _, table_rate_dps, codes = message.samples.arrays()
-    means = codes.mean(axis=0) if len(codes) else [math.nan] * codes.shape[1]
+def _step_event(message: StepMessage, summary: dict[str, Any]) -> dict[str, Any]:
+    # From the step as stored: its channels are the run header's, read from the database, so
+    # a run this server meets mid-way (after a restart, say) is described like any other.
     return {"type": "step", "run_id": message.run_id, "index": message.index,
-            "commanded_rate_dps": message.commanded_rate_dps, "n_samples": len(codes),
-            "table_rate_mean_dps": float(table_rate_dps.mean()) if len(codes) else None,
-            "mean_lsb": {name: (None if math.isnan(m) else float(m))
-                         for name, m in zip(channels, means, strict=True)}}
+            "commanded_rate_dps": message.commanded_rate_dps,
+            "n_samples": message.samples.n_samples,
+            "table_rate_mean_dps": summary.get("table_rate_mean_dps"),
+            "mean_lsb": {name: stats.get("mean_lsb")
+                         for name, stats in summary.get("channels", {}).items()}}
 
 
 class StationHub:
@@ -287,8 +287,8 @@ class StationHub:
                      message: RunStarted | StepMessage | RunFinished) -> bool:
         subject = ack_subject(message)
         try:
-            changed = await anyio.to_thread.run_sync(ingest.store, self.session_factory,
-                                                     connection.station, message)
+            stored = await anyio.to_thread.run_sync(ingest.store, self.session_factory,
+                                                    connection.station, message)
         except ServiceError as exc:
             await connection.send(ServerError(
                 message=f"run {message.run_id} {message.type} {subject}: refused: {exc.message}"))
@@ -315,8 +315,14 @@ class StationHub:
                         f"{exc.__class__.__name__}: {exc}"))
             return True
         await connection.send(Ack(run_id=message.run_id, index=subject))
-        if changed:
-            self._on_stored(connection, message)
+        if stored.changed:
+            try:
+                self._on_stored(connection, message, stored)
+            except Exception:  # noqa: BLE001 - the live view is a view; the station's link is not
+                # Stored and acknowledged already: a fault in the feed to pages must not end
+                # the station's connection (it would reconnect, resend, and fail again).
+                log.exception("live feed of run %s %s %s failed", message.run_id,
+                              message.type, subject)
         return True
 
     # -- the live feed ---------------------------------------------------------------------
@@ -340,15 +346,14 @@ class StationHub:
                 live.status = status
                 self._publish(("run", message.run_id), event)
 
-    def _on_stored(self, connection: _Connection,
-                   message: RunStarted | StepMessage | RunFinished) -> None:
+    def _on_stored(self, connection: _Connection, message: RunStarted | StepMessage | RunFinished,
+                   stored: ingest.Stored) -> None:
         live = self._run_live(message.run_id, connection.station)
         if isinstance(message, RunStarted):
-            live.channels = [c["name"] for c in message.header.get("channels", [])]
             event = {"type": "run_started", "run_id": message.run_id,
                      "station": connection.station}
         elif isinstance(message, StepMessage):
-            event = _step_event(message, live.channels)
+            event = _step_event(message, stored.step_summary or {})
             live.steps.append(event)
         else:
             event = live.final = {"type": "final", "run_id": message.run_id,

@@ -74,8 +74,8 @@ def test_centripetal_run_snapshots_steps_for_its_radius(session, station_name):
 def test_store_step_is_idempotent_and_refuses_a_different_payload(session, station_name):
     run = _new_run(session, station_name)
     runs.mark_started(session, run.id, quick_header("WIMU-1"))
-    assert runs.store_step(session, run.id, **quick_step(0)) is True
-    assert runs.store_step(session, run.id, **quick_step(0)) is False
+    assert runs.store_step(session, run.id, **quick_step(0)) is not None
+    assert runs.store_step(session, run.id, **quick_step(0)) is None
     with pytest.raises(Conflict, match="different samples"):
         runs.store_step(session, run.id, **quick_step(0, seed=1))
     session.commit()

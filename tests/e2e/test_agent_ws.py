@@ -216,3 +216,40 @@ def test_live_feed_gives_a_snapshot_per_step_deltas_and_a_final_event(client, ap
     late_events = client.portal.call(late)
     assert [e["type"] for e in late_events] == ["snapshot", "final"]
     assert len(late_events[0]["steps"]) == 2
+
+
+def test_a_run_met_mid_way_is_fed_live_from_its_stored_header(client, app):
+    """After a server restart the hub meets a running run whose run_started the previous
+    process stored: its steps are described from the database, and the station stays
+    connected (a live feed that knew no channels once ended the link at every step)."""
+    token = _station(app)
+    run_id = _queued_run(app)
+    with app.state.session_factory() as session:  # what the server before the restart stored
+        runs.mark_started(session, run_id, quick_header("WIMU-0001"))
+        session.commit()
+    hub = app.state.hub
+    events: list[dict] = []
+
+    async def watch():
+        async for event in hub.subscribe(run_id=run_id):
+            events.append(event)
+
+    watcher = client.portal.start_task_soon(watch)
+    try:
+        with _agent(client, token, active_run_id=run_id) as (session, _):
+            for i in range(2):
+                session.send_text(_step_message(run_id, i).to_json())
+                assert parse_server_message(session.receive_text()) == Ack(run_id=run_id,
+                                                                          index=i)
+            session.send_text(RunFinished(run_id=run_id, outcome="aborted", reason="operator",
+                                          steps_total=2).to_json())
+            assert parse_server_message(session.receive_text()) == Ack(run_id=run_id,
+                                                                      index="finished")
+            watcher.result(timeout=10)
+    finally:
+        watcher.cancel()  # a failed exchange leaves the watcher waiting for a final event
+    steps = [e for e in events if e["type"] == "step"]
+    assert [e["index"] for e in steps] == [0, 1]
+    assert steps[1]["mean_lsb"]["gyro_z_440"] == pytest.approx(
+        np.mean(quick_step(1)["codes"][:, 5]))
+    assert events[-1]["type"] == "final"

@@ -16,7 +16,7 @@ from urllib.parse import quote
 
 import httpx
 import pytest
-from playwright.sync_api import Browser, Page, sync_playwright
+from playwright.sync_api import Browser, Page, expect, sync_playwright
 
 from tests.processes import free_port, stop_process, wait_until  # noqa: F401 (re-exported)
 
@@ -37,6 +37,13 @@ ROLES = {ADMIN: "admin", OPERATOR: "operator", QA: "qa"}
 # (about 15 s of table time) completes in a few seconds of test time.
 SIM_TIME_SCALE = 4.0
 START_TIMEOUT_S = 60.0
+# Playwright's actions and its expect() assertions wait this long by default (expect's own
+# default, 5 s, is less than one request takes on a starved 2-core machine): a last guard.
+PAGE_TIMEOUT_MS = 20_000
+expect.set_options(timeout=PAGE_TIMEOUT_MS)
+# A full-page screenshot of a page that charts live data waits for it to hold still; on a
+# starved machine that took longer than PAGE_TIMEOUT_MS. Screenshots are for people.
+SCREENSHOT_TIMEOUT_MS = 60_000
 
 
 class Server:
@@ -117,7 +124,7 @@ def page(browser: Browser) -> Page:
     # A lab monitor: 1920 x 1080 at the page's own (large) type sizes.
     context = browser.new_context(viewport={"width": 1600, "height": 1000})
     page = context.new_page()
-    page.set_default_timeout(20_000)
+    page.set_default_timeout(PAGE_TIMEOUT_MS)
     yield page
     context.close()
 
@@ -132,11 +139,17 @@ def server(tmp_path) -> Server:
 
 
 @pytest.fixture
-def station(server: Server, tmp_path):
+def sim_time_scale() -> float:
+    """The station's simulated seconds per wall second; a module may override it."""
+    return SIM_TIME_SCALE
+
+
+@pytest.fixture
+def station(server: Server, tmp_path, sim_time_scale: float):
     """The simulated turntable + WIMU and its agent, connected to `server`."""
     simulator = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "simulate", "--seed", "5", "--time-scale",
-         str(SIM_TIME_SCALE), "--orientation", "+z"], cwd=PROJECT_ROOT,
+         str(sim_time_scale), "--orientation", "+z"], cwd=PROJECT_ROOT,
         stdout=subprocess.PIPE, stderr=(tmp_path / "simulate.log").open("ab"), text=True)
     agent = None
     try:
@@ -158,7 +171,7 @@ def station(server: Server, tmp_path):
 def screenshot(page: Page, name: str) -> Path:
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
     path = SCREENSHOTS / f"{name}.png"
-    page.screenshot(path=str(path), full_page=True)
+    page.screenshot(path=str(path), full_page=True, timeout=SCREENSHOT_TIMEOUT_MS)
     return path
 
 
