@@ -49,6 +49,9 @@ def azimuth_errors(steps: list[StepData], stop_angles_deg: list[float], column: 
                    datasheet: tuple[float, float], calibrated: tuple[float, float],
                    axis_sign: int = 1) -> list[dict[str, Any]]:
     """Angle error at each stop for two conversions, each (zero_offset_lsb, sensitivity)."""
+    if len(stop_angles_deg) != len(steps):
+        raise ValueError(f"expected one stop angle per step: {len(steps)} steps, "
+                         f"{len(stop_angles_deg)} stop angles")
     t_s = np.concatenate([s.t_s for s in steps])
     codes = np.concatenate([s.codes[:, column] for s in steps])
     ends = np.cumsum([s.t_s.size for s in steps]) - 1
