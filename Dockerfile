@@ -1,5 +1,8 @@
 # One image for the server and the simulated station: the same code, different commands.
 FROM python:3.11-slim
+# Debian's Chromium prints the calibration certificates to PDF (app/pages/pdf.py).
+RUN apt-get update && apt-get install -y --no-install-recommends chromium \
+    && rm -rf /var/lib/apt/lists/*
 WORKDIR /srv/wimucal
 COPY pyproject.toml README.md alembic.ini ./
 COPY agent ./agent

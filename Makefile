@@ -14,10 +14,12 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# Debian's Chromium for the browser tests (never a browser a tool downloads) and a running
-# PostgreSQL for the database tests.
+# Debian's Chromium for the browser tests and the server's PDF certificates (never a browser a
+# tool downloads), poppler-utils' pdftotext to read those PDFs back in the tests, and a
+# running PostgreSQL for the database tests.
 system-deps:
 	@command -v chromium >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq chromium >/dev/null)
+	@command -v pdftotext >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq poppler-utils >/dev/null)
 	@pg_isready -q -h 127.0.0.1 -p 5432 || pg_ctlcluster --skip-systemctl-redirect $$(ls /etc/postgresql) main start
 
 demo: $(STAMP)

@@ -36,6 +36,8 @@ OPENAPI_TAGS = [
     {"name": "stations", "description": "Turntable stations and whether they are online."},
     {"name": "auth", "description": "The logged-in user and the session's CSRF token "
      "(docs/security.md)."},
+    {"name": "quality", "description": "Certificates, the reference-equipment register, "
+     "units due for recalibration, yield and Cpk."},
     {"name": "admin", "description": "Users and read-only API tokens (admins)."},
     {"name": "audit", "description": "Who started, aborted, re-analysed, reviewed and "
      "exported what, and when (admins)."},

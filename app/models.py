@@ -1,5 +1,6 @@
 """SQLAlchemy 2 models: stations, devices, profiles, runs, steps, calibrations, audit events,
-users with their browser sessions, read-only API tokens, and acceptance limits.
+users with their browser sessions, read-only API tokens, and acceptance limits; the quality
+system's reference equipment, recalibration intervals and verification results.
 
 The schema itself is created only by the Alembic migrations in migrations/. Raw samples live in
 `step_samples`, apart from the per-step summary people query ("raw data are attachments, not
@@ -8,7 +9,7 @@ review event; the review events are the history.
 """
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import UTC, date, datetime
 from typing import Any
 
 from sqlalchemy import (
@@ -36,6 +37,11 @@ ROLES = ("operator", "qa", "admin")
 TOKEN_SCOPES = ("export",)
 # An acceptance limit's channels: only the one on the stimulus axis, or any (also cross-axis).
 LIMIT_ROLES = ("aligned", "any")
+# How a verification run judges a quantity against the calibration in force
+# (app/services/verification.py): within the combined expanded uncertainty, or a tolerance.
+VERIFY_CRITERIA = ("uncertainty", "tolerance")
+# Reference equipment a station holds (app/services/equipment.py).
+EQUIPMENT_KINDS = ("turntable", "radius_gauge")
 
 
 def utcnow() -> datetime:
@@ -168,6 +174,9 @@ class Calibration(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     created_by: Mapped[str] = mapped_column(String(128))
     qa_state: Mapped[str] = mapped_column(String(16), default="pending")
+    # The acceptance-limits version this calibration was judged by (app/services/limits.py).
+    limits_version: Mapped[int] = mapped_column(ForeignKey("limit_versions.version"),
+                                                default=1)
     run: Mapped[Run] = relationship(back_populates="calibrations")
     reviews: Mapped[list[CalibrationReview]] = relationship(
         back_populates="calibration", order_by="CalibrationReview.id")
@@ -244,14 +253,29 @@ class ApiToken(Base):
     revoked_at: Mapped[datetime | None]
 
 
+class LimitVersion(Base):
+    """One version of the acceptance limits: every edit adds one (app/services/limit_edits.py);
+    version 1 is the seed of migration 0002."""
+
+    __tablename__ = "limit_versions"
+    version: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    created_by: Mapped[str] = mapped_column(String(128))
+    comment: Mapped[str] = mapped_column(Text)
+
+
 class AcceptanceLimit(Base):
-    """One acceptance limit, as data (app/services/limits.py judges values against it);
-    the table and its seed rows come from migration 0002."""
+    """One acceptance limit of one limits version, as data (app/services/limits.py judges
+    values against it); the table and its seed rows come from migrations 0002 and 0004."""
 
     __tablename__ = "acceptance_limits"
-    __table_args__ = (UniqueConstraint("sensor_kind", "channel_glob", "quantity", "role",
-                                       name="uq_acceptance_limits_kind_glob_quantity_role"),)
+    __table_args__ = (UniqueConstraint("version", "device_model", "sensor_kind", "channel_glob",
+                                       "quantity", "role",
+                                       name="uq_acceptance_limits_version_row"),)
     id: Mapped[int] = mapped_column(primary_key=True)
+    version: Mapped[int] = mapped_column(ForeignKey("limit_versions.version"), index=True,
+                                         default=1)
+    device_model: Mapped[str] = mapped_column(String(64), default="*")  # fnmatch on Device.model
     sensor_kind: Mapped[str] = mapped_column(String(32))  # agent.devices.interfaces kinds
     channel_glob: Mapped[str] = mapped_column(String(32), default="*")
     role: Mapped[str] = mapped_column(String(16), default=LIMIT_ROLES[0])  # one of LIMIT_ROLES
@@ -261,3 +285,97 @@ class AcceptanceLimit(Base):
     units: Mapped[str] = mapped_column(String(24))
     marginal_band: Mapped[float] = mapped_column(Float, default=0.0)  # same units as low/high
     source: Mapped[str | None] = mapped_column(Text)  # where the figures come from
+    verify_by: Mapped[str] = mapped_column(String(16), default=VERIFY_CRITERIA[0])
+    verify_tolerance: Mapped[float | None] = mapped_column(Float)  # same units as low/high
+
+
+class Equipment(Base):
+    """A station's reference equipment (its turntable, its radius gauge); retired, never
+    deleted, so the runs that used it keep naming it."""
+
+    __tablename__ = "equipment"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    station_id: Mapped[int] = mapped_column(ForeignKey("stations.id"), index=True)
+    kind: Mapped[str] = mapped_column(String(16))  # one of EQUIPMENT_KINDS
+    identifier: Mapped[str] = mapped_column(String(64))  # make, model and serial or asset tag
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    created_by: Mapped[str] = mapped_column(String(128))
+    retired_at: Mapped[datetime | None]
+    station: Mapped[Station] = relationship()
+    calibrations: Mapped[list[EquipmentCalibration]] = relationship(
+        back_populates="equipment",
+        order_by="(EquipmentCalibration.calibrated_on, EquipmentCalibration.id)")
+
+
+class EquipmentCalibration(Base):
+    """One calibration certificate of a piece of reference equipment; appended, never edited."""
+
+    __tablename__ = "equipment_calibrations"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    equipment_id: Mapped[int] = mapped_column(ForeignKey("equipment.id"), index=True)
+    certificate_number: Mapped[str] = mapped_column(String(64))
+    calibrated_by: Mapped[str] = mapped_column(String(128))  # the laboratory that issued it
+    calibrated_on: Mapped[date]
+    interval_days: Mapped[int] = mapped_column(Integer)
+    due_on: Mapped[date]  # calibrated_on + interval_days
+    recorded_at: Mapped[datetime] = mapped_column(default=utcnow)
+    recorded_by: Mapped[str] = mapped_column(String(128))
+    equipment: Mapped[Equipment] = relationship(back_populates="calibrations")
+
+
+class RunReference(Base):
+    """The reference equipment a run was made with, and its calibration then in force."""
+
+    __tablename__ = "run_references"
+    __table_args__ = (UniqueConstraint("run_id", "equipment_id", name="uq_run_references"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), index=True)
+    equipment_id: Mapped[int] = mapped_column(ForeignKey("equipment.id"))
+    # None: the equipment had no calibration on record (only an admin override allows that).
+    equipment_calibration_id: Mapped[int | None] = mapped_column(
+        ForeignKey("equipment_calibrations.id"))
+    in_date: Mapped[bool] = mapped_column(Boolean)
+    overridden_by: Mapped[str | None] = mapped_column(String(128))
+    override_reason: Mapped[str | None] = mapped_column(Text)
+    equipment: Mapped[Equipment] = relationship()
+    calibration: Mapped[EquipmentCalibration | None] = relationship()
+
+
+class RecalibrationInterval(Base):
+    """How long a unit of a device model stays calibrated; "*" is every other model."""
+
+    __tablename__ = "recalibration_intervals"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    device_model: Mapped[str] = mapped_column(String(64), unique=True)
+    interval_days: Mapped[int] = mapped_column(Integer)
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow)
+    updated_by: Mapped[str] = mapped_column(String(128))
+
+
+class VerificationResult(Base):
+    """One quantity of one channel of a verification run, against the calibration in force
+    (app/services/verification.py); one row per fresh calibration version and quantity."""
+
+    __tablename__ = "verification_results"
+    __table_args__ = (UniqueConstraint("calibration_id", "quantity",
+                                       name="uq_verification_results"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id"), index=True)
+    calibration_id: Mapped[int] = mapped_column(ForeignKey("calibrations.id"))  # the fresh fit
+    # The calibration in force it was compared with; None: the unit had none approved.
+    reference_calibration_id: Mapped[int | None] = mapped_column(ForeignKey("calibrations.id"))
+    channel: Mapped[str] = mapped_column(String(32))
+    quantity: Mapped[str] = mapped_column(String(32))
+    criterion: Mapped[str] = mapped_column(String(16))  # one of VERIFY_CRITERIA
+    measured: Mapped[float | None] = mapped_column(Float)
+    reference: Mapped[float | None] = mapped_column(Float)
+    allowed: Mapped[float | None] = mapped_column(Float)  # the bound on |measured - reference|
+    outcome: Mapped[str] = mapped_column(String(16))  # pass | fail | none (nothing to compare)
+    limits_version: Mapped[int] = mapped_column(ForeignKey("limit_versions.version"))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+    @property
+    def difference(self) -> float | None:
+        if self.measured is None or self.reference is None:
+            return None
+        return self.measured - self.reference

@@ -109,6 +109,9 @@ class RunCreate(BaseModel):
     orientation: str = Field(description="'<up>[,<inward>]' unit axes, e.g. '+z' or '+z,+x'.")
     radius_m: float | None = Field(None, gt=0, description="Required by centripetal profiles.")
     kind: RunKind = "calibration"
+    reference_override: str | None = Field(
+        None, min_length=1, max_length=2000, description="Admins only: start although the "
+        "station's reference equipment is out of date, for this reason (audited).")
 
 
 class RunAbort(BaseModel):

@@ -47,6 +47,10 @@ class Settings(BaseSettings):
                                       "that does (docs/deploy.md).")
     tls_keyfile: Path | None = Field(None, description="PEM private key of tls_certfile, "
                                      "unencrypted, readable by the service user only.")
+    chromium_path: Path = Field(Path("/usr/bin/chromium"), description="Chromium (Debian's "
+                                "chromium package) that prints calibration certificates to "
+                                "PDF (app/pages/pdf.py); without it certificates are HTML "
+                                "only.")
     session_cookie_secure: bool | None = Field(None, description="Send the session cookie "
                                                "over HTTPS only; unset means true in "
                                                "production and false in development "

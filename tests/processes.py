@@ -1,11 +1,28 @@
 """Helpers for tests that run real processes on loopback: a free port, waiting for a
-condition, and stopping a child the way an operator would (SIGTERM, then SIGKILL)."""
+condition, stopping a child the way an operator would (SIGTERM, then SIGKILL), and finding a
+system tool (failing under CI=true when it is missing)."""
 from __future__ import annotations
 
+import os
+import shutil
 import signal
 import socket
 import subprocess
 import time
+
+import pytest
+
+
+def system_tool(name: str) -> str:
+    """The path of a system tool a test needs; missing, the test fails under CI=true (nothing
+    needed is skipped there) and is skipped with the reason elsewhere."""
+    found = shutil.which(name)
+    if found is None:
+        message = f"{name} is missing: `make system-deps` installs it"
+        if os.environ.get("CI") == "true":
+            pytest.fail(message)
+        pytest.skip(message)
+    return found
 
 
 def free_port() -> int:

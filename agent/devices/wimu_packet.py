@@ -14,6 +14,8 @@ import numpy.typing as npt
 
 from agent.devices.interfaces import WimuSample
 from app.contracts.channels import CHANNEL_NAMES
+from app.contracts.channels import TEMP_SENSITIVITY_LSB_PER_DEGC as TEMP_SENSITIVITY_LSB_PER_DEGC
+from app.contracts.channels import TEMP_ZERO_DEGC_CODE as TEMP_ZERO_DEGC_CODE
 
 # AM type of the IMU payload. Not public for the Tyndall firmware: our choice ('W').
 WIMU_AM_TYPE = 0x57
@@ -23,9 +25,8 @@ WIMU_AM_TYPE = 0x57
 # - Gyro outputs through the 12-bit ADC (2.5 V reference): 0..4095.
 # - HMC5843: 12-bit signed -2048..2047; it reads -4096 on overflow, which is rejected.
 # - Temperature: 12-bit ADC code of an analog sensor (assumed TMP36-like: 500 mV at 0 degC,
-#   10 mV/degC); valid = a plausible -40..+85 degC, see TEMP_* below.
-TEMP_ZERO_DEGC_CODE = 0.5 / 2.5 * 4096           # 819.2 lsb at 0 degC
-TEMP_SENSITIVITY_LSB_PER_DEGC = 0.010 / 2.5 * 4096  # 16.384 lsb/degC
+#   10 mV/degC; the transfer is in app/contracts/channels.py, re-exported above for the
+#   simulator); valid = a plausible -40..+85 degC.
 TEMP_VALID_DEGC = (-40.0, 85.0)
 _TEMP_CODE_RANGE = (
     int(np.ceil(TEMP_ZERO_DEGC_CODE + TEMP_SENSITIVITY_LSB_PER_DEGC * TEMP_VALID_DEGC[0])),

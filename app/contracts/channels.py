@@ -29,3 +29,14 @@ CHANNELS: tuple[tuple[str, str, str], ...] = (
     ("temp", "temperature", "degC"),
 )
 CHANNEL_NAMES: tuple[str, ...] = tuple(name for name, _, _ in CHANNELS)
+
+# The temperature channel's nominal transfer: a 12-bit ADC code of an analog sensor on a 2.5 V
+# reference, assumed TMP36-like (500 mV at 0 degC, 10 mV/degC; docs/wimu-packet.md). Nominal,
+# not calibrated: a unit's own sensor may read a degree or two off.
+TEMP_ZERO_DEGC_CODE = 0.5 / 2.5 * 4096           # 819.2 lsb at 0 degC
+TEMP_SENSITIVITY_LSB_PER_DEGC = 0.010 / 2.5 * 4096  # 16.384 lsb/degC
+
+
+def nominal_temperature_degC(code_lsb: float) -> float:
+    """The temperature channel's code in degC by the nominal transfer above."""
+    return (code_lsb - TEMP_ZERO_DEGC_CODE) / TEMP_SENSITIVITY_LSB_PER_DEGC

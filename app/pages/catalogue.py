@@ -1,4 +1,4 @@
-"""Page queries for the reference pages: profiles and acceptance limits."""
+"""Page query for the profiles page (the limits page: limits_form.py)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -6,11 +6,10 @@ from dataclasses import dataclass
 from markupsafe import Markup
 from sqlalchemy.orm import Session
 
-from app.models import AcceptanceLimit, Profile
+from app.models import Profile
 from app.pages import charts
 from app.pages.progress import nominal_duration_s
 from app.services import profiles
-from app.services.limits import load_limits
 
 
 @dataclass(frozen=True)
@@ -25,6 +24,3 @@ def profile_views(session: Session) -> list[ProfileView]:
                         charts.figure_json(charts.profile_staircase(p.steps)))
             for p in profiles.list_profiles(session)]
 
-
-def limit_rows(session: Session) -> list[AcceptanceLimit]:
-    return list(load_limits(session).limits)

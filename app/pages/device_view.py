@@ -1,4 +1,5 @@
-"""Page query for a unit: every run and calibration, trends with limits, and which is current."""
+"""Page query for a unit: every run and calibration, trends with limits, and which is current;
+when it falls due for recalibration, its certificates, and its verification runs' verdicts."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -16,8 +17,8 @@ from app.pages.outcomes import (
     role,
     run_outcome,
 )
-from app.services import NotFound, calibrations, devices
-from app.services.limits import LimitSet, load_limits
+from app.services import NotFound, calibrations, devices, equipment, intervals, verification
+from app.services.limits import LimitBook, load_limits
 
 TREND_QUANTITIES = (("zero_offset_lsb", "zero_offset_stderr", "zero offset (lsb)"),
                     ("sensitivity", "sensitivity_stderr", "sensitivity (lsb per unit)"))
@@ -39,10 +40,12 @@ class DevicePage:
     channels: list[str]
     channel: str | None
     trend_figures: list[tuple[str, str, Markup]] = field(default_factory=list)  # id, title, json
+    due: intervals.UnitDue | None = None      # None: nothing approved yet
+    verdicts: dict[int, verification.Verdict] = field(default_factory=dict)  # by run id
 
 
 def _trend_points(runs: list[Run], channel: str, value_key: str, stderr_key: str,
-                  limit_set: LimitSet) -> list[dict]:
+                  limit_book: LimitBook) -> list[dict]:
     """The newest version of `channel` from each run, oldest run first."""
     points = []
     for run in sorted(runs, key=lambda r: (r.created_at, r.id)):
@@ -53,7 +56,8 @@ def _trend_points(runs: list[Run], channel: str, value_key: str, stderr_key: str
             points.append({
                 "at": calibration.created_at, "run": f"run {run.id}", "value": value,
                 "stderr": getattr(calibration, stderr_key),
-                "outcome": limit_set.judge(channel, value_key, value, role(calibration)),
+                "outcome": limit_book.version(calibration.limits_version).judge(
+                    channel, value_key, value, role(calibration), run.device.model),
                 "label": f"run {run.id} v{calibration.version} · {calibration.qa_state}"})
     return points
 
@@ -80,12 +84,18 @@ def device_page(session: Session, serial: str, channel: str | None) -> DevicePag
     current = sorted((j for row in rows for j in row.calibrations
                       if j.calibration.id in current_ids), key=lambda j: j.calibration.channel)
     page = DevicePage(device, rows, current_ids, current, channels, chosen)
+    if current:
+        page.due = intervals.unit_due(session, device, [j.calibration for j in current],
+                                      equipment.today())
+    page.verdicts = {run.id: verification.verdict(session, run.id) for run in runs
+                     if run.kind == "verification"}
     if chosen:
         chosen_role = next(role(c) for run in runs for c in run.calibrations
                            if c.channel == chosen)
         for value_key, stderr_key, title in TREND_QUANTITIES:
             figure = charts.trend(_trend_points(runs, chosen, value_key, stderr_key, limit_set),
-                                  title, limit_set.find(chosen, value_key, chosen_role))
+                                  title, limit_set.find(chosen, value_key, chosen_role,
+                                                        device.model))
             page.trend_figures.append((f"trend-{value_key}", title, charts.figure_json(figure)))
     return page
 

@@ -1,4 +1,5 @@
-"""Pass / marginal / fail of calibrations and runs, from the structured limits.
+"""Pass / marginal / fail of calibrations and runs, from the structured limits: each
+calibration by the limits version it recorded, for its unit's device model.
 
 A run's outcome keeps a turntable fault or an operator abort apart from a bad unit, so yield
 figures stay honest: "aborted" and "error" are outcomes of their own, never "fail".
@@ -9,7 +10,7 @@ from dataclasses import dataclass
 
 from app.contracts.channels import CHANNEL_NAMES
 from app.models import Calibration, Run
-from app.services.limits import ALIGNED, NO_LIMIT, QUANTITIES, LimitSet, worst
+from app.services.limits import ALIGNED, NO_LIMIT, QUANTITIES, LimitBook, worst
 
 
 def role(calibration: Calibration) -> str:
@@ -40,9 +41,14 @@ class JudgedCalibration:
         return worst(self.outcomes.values())
 
 
-def judge_calibration(calibration: Calibration, limit_set: LimitSet) -> JudgedCalibration:
-    return JudgedCalibration(calibration, limit_set.judge_values(
-        calibration.channel, calibration_values(calibration), role(calibration)))
+def device_model(calibration: Calibration) -> str | None:
+    return calibration.run.device.model
+
+
+def judge_calibration(calibration: Calibration, limits: LimitBook) -> JudgedCalibration:
+    return JudgedCalibration(calibration, limits.version(calibration.limits_version).judge_values(
+        calibration.channel, calibration_values(calibration), role(calibration),
+        device_model(calibration)))
 
 
 def latest_versions(calibrations: list[Calibration]) -> list[Calibration]:
@@ -55,7 +61,7 @@ def latest_versions(calibrations: list[Calibration]) -> list[Calibration]:
     return [latest[channel] for channel in sorted(latest)]
 
 
-def run_outcome(run: Run, limit_set: LimitSet) -> str:
+def run_outcome(run: Run, limit_set: LimitBook) -> str:
     """queued | running | aborted | error | pass | marginal | fail | none (nothing judged)."""
     if run.status != "completed":
         return run.status

@@ -10,11 +10,12 @@ from sqlalchemy.orm import Session, selectinload
 
 from app.calibration.datasheet import datasheet_conversion
 from app.contracts.orientation import Mount, OrientationError
-from app.models import RUN_FINISHED, AcceptanceLimit, Run, Step
+from app.models import RUN_FINISHED, AcceptanceLimit, Run, RunReference, Step
 from app.pages import charts
 from app.pages.dashboard import Light, progress_of, status_lights
 from app.pages.outcomes import (
     JudgedCalibration,
+    device_model,
     display_order,
     judge_calibration,
     latest_versions,
@@ -22,8 +23,8 @@ from app.pages.outcomes import (
     run_outcome,
 )
 from app.pages.progress import Progress
-from app.services import runs
-from app.services.limits import LimitSet, load_limits
+from app.services import equipment, runs, verification
+from app.services.limits import LimitBook, load_limits
 
 # The channels a live page watches, by stimulus: the outputs on the stimulated axis.
 WATCHED_CHANNELS = {"rate": ("gyro_{axis}_440", "gyro_{axis}_2000"),
@@ -172,13 +173,14 @@ class ValueRow:
     limit: AcceptanceLimit | None = None
 
 
-def value_rows(judged: JudgedCalibration, limit_set: LimitSet) -> list[ValueRow]:
+def value_rows(judged: JudgedCalibration, limit_book: LimitBook) -> list[ValueRow]:
     c, record = judged.calibration, judged.calibration.record
     nominal = datasheet_conversion(c.channel) or (None, None)
     unit, channel_role = c.unit, role(c)
+    limit_set, model = limit_book.version(c.limits_version), device_model(c)
 
     def limit(quantity):
-        return limit_set.find(c.channel, quantity, channel_role)
+        return limit_set.find(c.channel, quantity, channel_role, model)
 
     rows = [
         ValueRow("Zero offset", c.zero_offset_lsb, c.zero_offset_stderr, "lsb", nominal[0],
@@ -220,6 +222,8 @@ class DetailPage:
     values: list[ValueRow] = field(default_factory=list)
     response_figure: Markup | None = None
     residual_figure: Markup | None = None
+    verdict: verification.Verdict | None = None       # of a verification run
+    references: list[RunReference] | None = None      # the reference equipment it used
 
 
 def _load_run(session: Session, run_id: int) -> Run:
@@ -234,6 +238,9 @@ def detail_page(session: Session, run_id: int, calibration_id: int | None) -> De
     latest = sorted(latest_versions(run.calibrations), key=display_order)
     tabs = [judge_calibration(c, limit_set) for c in latest]
     page = DetailPage(run, run_outcome(run, limit_set), tabs, None)
+    page.references = equipment.run_references(session, run.id)
+    if run.kind == "verification":
+        page.verdict = verification.verdict(session, run.id)
     chosen = next((c for c in run.calibrations if c.id == calibration_id), None) or \
         (latest[0] if latest else None)
     if chosen is None:

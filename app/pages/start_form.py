@@ -2,8 +2,9 @@
 
 The services check every value again when the run is created; here each check is made with
 the same function the service uses (normalise_serial, Mount.parse, ...) so that the message
-lands beside the field it concerns, and a busy or offline station is refused before a run row
-is written for it.
+lands beside the field it concerns, and a busy or offline station, or one whose reference
+equipment is out of date (services/equipment.py), is refused before a run row is written for
+it. Only an admin sees the override field, and only when the references are what stops it.
 """
 from __future__ import annotations
 
@@ -15,14 +16,15 @@ from sqlalchemy.orm import Session
 
 from app.contracts.orientation import Mount, OrientationError
 from app.models import RUN_KINDS
-from app.services import NotFound, ServiceError, devices, profiles, stations
+from app.services import NotFound, ServiceError, devices, equipment, profiles, stations
 
 DEFAULT_PROFILE = "gyrtst2p"  # the paper's Gyro Test 2P
 DEFAULT_ORIENTATION = "+z"
 # The mountings people use most; any "<up>[,<inward>]" is accepted.
 COMMON_ORIENTATIONS = ("+z", "-z", "+x", "-x", "+y", "-y", "+z,+x", "+z,+y", "+x,+y", "+y,+x")
 # No operator field: the run records the logged-in user who starts it (traceability).
-FIELDS = ("station", "device_serial", "profile", "orientation", "radius_m", "kind")
+FIELDS = ("station", "device_serial", "profile", "orientation", "radius_m", "kind",
+          "reference_override")
 
 
 @dataclass
@@ -30,6 +32,7 @@ class StartForm:
     values: dict[str, str]
     errors: dict[str, str] = field(default_factory=dict)
     cleaned: dict[str, Any] = field(default_factory=dict)
+    reference_problems: list[str] = field(default_factory=list)  # why the references stop it
 
     @property
     def valid(self) -> bool:
@@ -74,7 +77,25 @@ def _parse_radius(text: str, needs_radius: bool) -> tuple[float | None, str | No
     return radius_m, None
 
 
-def validate(session: Session, hub, form: StartForm) -> StartForm:
+def _check_references(session: Session, form: StartForm, needs_radius: bool,
+                      may_override: bool) -> None:
+    station = stations.get_station(session, form.values["station"])
+    problems = equipment.check(session, station, needs_radius).problems
+    if not problems:
+        return
+    form.reference_problems = problems
+    override = form.values["reference_override"]
+    if may_override and override:
+        form.cleaned["reference_override"] = override
+    elif may_override:
+        form.errors["station"] = equipment.refusal(station, problems) + \
+            " To run anyway, give the reason for the override below."
+    else:
+        form.errors["station"] = equipment.refusal(station, problems)
+
+
+def validate(session: Session, hub, form: StartForm, may_override: bool = False) -> StartForm:
+    """`may_override`: the user is an admin, who may start despite out-of-date references."""
     v, errors, cleaned = form.values, form.errors, form.cleaned
     if message := _check_station(session, hub, v["station"]):
         errors["station"] = message
@@ -97,6 +118,8 @@ def validate(session: Session, hub, form: StartForm) -> StartForm:
         errors["radius_m"] = radius_error
     if v["kind"] not in RUN_KINDS:
         errors["kind"] = f"Expected one of {', '.join(RUN_KINDS)}."
+    if "station" not in errors and "profile" not in errors:
+        _check_references(session, form, needs_radius, may_override)
     return form
 
 

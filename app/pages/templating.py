@@ -16,6 +16,7 @@ from jinja2 import Environment, FileSystemLoader, StrictUndefined
 
 from app.auth.access import holds_role
 from app.pages import format as fmt
+from app.services.certificates import channel_number
 
 TEMPLATES_DIR = Path(__file__).resolve().parents[2] / "templates"
 STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
@@ -25,7 +26,7 @@ environment = Environment(loader=FileSystemLoader(TEMPLATES_DIR), autoescape=Tru
                           undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
 environment.filters.update(num=fmt.num, pm=fmt.plus_minus, sig=fmt.significant,
                            when=fmt.when, duration=fmt.duration)
-environment.globals.update(holds_role=holds_role)
+environment.globals.update(holds_role=holds_role, certificate_number=channel_number)
 templates = Jinja2Templates(env=environment)
 
 

@@ -10,6 +10,7 @@ from app.routes import (
     api_devices,
     api_export,
     api_imports,
+    api_quality,
     api_runs,
     auth,
 )
@@ -26,6 +27,6 @@ AUTH_RESPONSES: Responses = {
 
 api_router = APIRouter(prefix="/api/v1", max_body_size=MAX_BODY_BYTES)
 for module in (api_devices, api_runs, api_calibrations, api_export, api_catalog, api_imports,
-               admin):
+               api_quality, admin):
     api_router.include_router(module.router, responses=AUTH_RESPONSES)
 api_router.include_router(auth.me_router, responses=AUTH_RESPONSES)

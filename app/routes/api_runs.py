@@ -4,6 +4,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import PlainTextResponse
 
+from app.auth import access
 from app.contracts.rundir import format_step_csv
 from app.deps import HubDep, OperatorUser, Reader, SessionDep
 from app.routes.api_errors import Responses
@@ -28,17 +29,20 @@ def read_runs(session: SessionDep, _reader: Reader,
 
 @router.post("", response_model=RunDetail, status_code=status.HTTP_201_CREATED, responses={
     404: {"model": Message, "description": "Unknown station or profile."},
-    409: {"model": Message, "description": "The station is offline, busy or revoked; the "
-          "run is kept with status error and the reason."},
+    409: {"model": Message, "description": "The station is offline, busy or revoked (the "
+          "run is kept with status error and the reason), or its reference equipment is out "
+          "of date (no run is made)."},
     422: {"model": Message, "description": "A field is malformed (serial, orientation, "
           "radius)."}})
 async def create_run(session: SessionDep, hub: HubDep, user: OperatorUser, body: RunCreate):
     """Create a run and start it on the station, as the browser does; the logged-in user is
     its operator."""
+    if body.reference_override is not None:
+        access.check_role(user, "admin")
     run = runs.create_run(session, station_name=body.station, device_serial=body.device_serial,
                           profile_name=body.profile, orientation=body.orientation,
                           radius_m=body.radius_m, operator=user.username, kind=body.kind,
-                          actor=user.username)
+                          actor=user.username, reference_override=body.reference_override)
     session.commit()
     return await run_control.start_on_station(session, hub, run)
 

@@ -11,9 +11,19 @@ from fastapi import APIRouter, Request
 from fastapi.staticfiles import StaticFiles
 
 from app.deps import CurrentUser, HubDep, SessionDep
-from app.pages import dashboard
+from app.pages import dashboard, quality_view
 from app.pages.templating import STATIC_DIR, render
-from app.routes import live, pages_admin, pages_catalogue, pages_devices, pages_runs
+from app.routes import (
+    live,
+    pages_admin,
+    pages_catalogue,
+    pages_certificates,
+    pages_devices,
+    pages_limits,
+    pages_quality,
+    pages_runs,
+)
+from app.services import equipment
 
 router = APIRouter(include_in_schema=False)
 router.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
@@ -22,9 +32,11 @@ router.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 @router.get("/")
 def view_dashboard(request: Request, session: SessionDep, hub: HubDep, _user: CurrentUser):
     return render(request, "dashboard.html", {
-        "section": "dashboard", **dashboard.dashboard(session, hub)},
+        "section": "dashboard", **dashboard.dashboard(session, hub),
+        "due": quality_view.falling_due(session, equipment.today())},
         fragment="_partials/dashboard_live.html")
 
 
-for module in (pages_runs, pages_devices, pages_catalogue, pages_admin, live):
+for module in (pages_runs, pages_devices, pages_catalogue, pages_limits, pages_certificates,
+               pages_quality, pages_admin, live):
     router.include_router(module.router)

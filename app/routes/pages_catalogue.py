@@ -1,4 +1,4 @@
-"""Reference pages: stations, profiles, acceptance limits."""
+"""Reference pages: stations, profiles (the acceptance limits: pages_limits.py)."""
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
@@ -22,8 +22,3 @@ def view_profiles(request: Request, session: SessionDep, _user: CurrentUser):
     return render(request, "profiles.html", {
         "section": "profiles", "profiles": catalogue.profile_views(session)})
 
-
-@router.get("/limits")
-def view_limits(request: Request, session: SessionDep, _user: CurrentUser):
-    return render(request, "limits.html", {
-        "section": "limits", "limits": catalogue.limit_rows(session)})

@@ -41,14 +41,15 @@ async def start_run_from_form(request: Request, session: SessionDep, hub: HubDep
                               user: OperatorUser):
     submitted = await request.form()
     form = start_form.blank_form({k: str(submitted.get(k, "")) for k in start_form.FIELDS})
-    start_form.validate(session, hub, form)
+    start_form.validate(session, hub, form, may_override=user.role == "admin")
     if form.valid:
         try:
             run = runs.create_run(
                 session, station_name=form.values["station"],
                 device_serial=form.cleaned["device_serial"], profile_name=form.values["profile"],
                 orientation=form.cleaned["orientation"], radius_m=form.cleaned["radius_m"],
-                operator=user.username, kind=form.values["kind"], actor=user.username)
+                operator=user.username, kind=form.values["kind"], actor=user.username,
+                reference_override=form.cleaned.get("reference_override"))
             session.commit()
             await run_control.start_on_station(session, hub, run)
         except Conflict as exc:  # the station went busy or offline since the check
@@ -97,7 +98,7 @@ def view_run(request: Request, session: SessionDep, _user: CurrentUser, run_id: 
 
 
 @router.post("/runs/{run_id}/reanalyse")
-def reanalyse_run(request: Request, session: SessionDep, user: QaUser, run_id: int,
+def reanalyse_run_from_page(request: Request, session: SessionDep, user: QaUser, run_id: int,
                   method: str = Form(...), threshold: str = Form("")):
     try:
         value = float(threshold) if threshold.strip() else None

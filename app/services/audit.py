@@ -12,7 +12,8 @@ from app.models import AuditEvent
 # Every action the server records (docs/security.md), for filters that offer a choice.
 ACTIONS = ("start", "abort", "reanalyse", "review", "export", "login", "login-refused",
            "logout", "user-add", "user-update", "token-create", "token-revoke", "station-add",
-           "station-revoke", "station-report")
+           "station-revoke", "station-report", "equipment-add", "equipment-retire",
+           "equipment-calibration", "reference-override", "limits-edit", "interval-set")
 
 
 def record(session: Session, actor: str, action: str, subject: str,

@@ -1,6 +1,9 @@
 """Calibrations: immutable, versioned per (run, channel), reviewed by QA through appended events.
 
-A re-analysis adds a version; nothing is overwritten. A calibration's `qa_state` column caches
+A re-analysis adds a version; nothing is overwritten. Each version records the acceptance-limits
+version current when it was made (services/limits.py), and the calibrations of a verification
+run are compared with the unit's calibration in force (services/verification.py), never
+becoming it. A calibration's `qa_state` column caches
 the state of its latest review event, updated in the same transaction as the event is added,
 so queries can filter on it; the events are the history.
 """
@@ -11,13 +14,14 @@ from sqlalchemy.orm import Session
 
 from app.calibration.engine import calibrate_run
 from app.models import Calibration, CalibrationReview, Device, Run, utcnow
-from app.services import Conflict, Invalid, NotFound, audit, devices
+from app.services import Conflict, Invalid, NotFound, audit, devices, verification
 from app.services import runs as runs_service
+from app.services.limits import current_version
 
 METHODS = ("robust", "slope")
 REVIEW_STATES = ("approved", "rejected")
 # Runs whose calibrations may become a unit's conversion values; a verification run checks
-# stored values and never replaces them.
+# the values in force (services/verification.py) and never replaces them.
 CALIBRATING_KINDS = ("calibration", "rerun")
 # The azimuth program validates a calibration by integration; it has no line to fit.
 NO_FIT_STIMULI = ("azimuth",)
@@ -35,6 +39,7 @@ def _store(session: Session, run: Run, method: str, threshold: float | None,
     latest = dict(session.execute(
         select(Calibration.channel, func.max(Calibration.version))
         .where(Calibration.run_id == run.id).group_by(Calibration.channel)).all())
+    limits_version = current_version(session)
     stored = []
     for result in results:
         calibration = Calibration(
@@ -45,11 +50,20 @@ def _store(session: Session, run: Run, method: str, threshold: float | None,
             zero_offset_lsb=result.zero_offset_lsb,
             zero_offset_stderr=result.zero_offset_stderr,
             nonlinearity_pct_fs=result.nonlinearity_pct_fs, result=result.to_dict(),
-            created_by=user, qa_state="pending")
+            created_by=user, qa_state="pending", limits_version=limits_version)
         session.add(calibration)
         stored.append(calibration)
     session.flush()
+    if run.kind == "verification":
+        verification.verify(session, run, stored, _in_force(session, run))
     return stored
+
+
+def _in_force(session: Session, run: Run) -> list[Calibration]:
+    try:
+        return current_for_device(session, run.device.serial)[1]
+    except NotFound:
+        return []
 
 
 def analyse_finished_run(session: Session, run: Run) -> list[Calibration]:

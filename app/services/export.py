@@ -1,21 +1,31 @@
 """The production export: calibration review events in commit order, behind an opaque cursor.
 
 A record is one QA decision (approved or rejected) on one calibration, carrying that
-calibration's values (docs/export.md). Records are ordered by the review event's id; review
-events are serialised (services/calibrations.py) so ids commit in increasing order, and a
-cursor "after id N" therefore never skips or repeats a record.
+calibration's values (docs/export.md), the limits version it was judged by, its certificate
+number (approvals only) and when a unit calibrated by it falls due (services/intervals.py).
+Records are ordered by the review event's id; review events are serialised
+(services/calibrations.py) so ids commit in increasing order, and a cursor "after id N"
+therefore never skips or repeats a record.
 """
 from __future__ import annotations
 
 import base64
 import binascii
+from datetime import timedelta
 from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.models import Calibration, CalibrationReview, Device, Run, Station
-from app.services import Invalid, audit
+from app.models import (
+    Calibration,
+    CalibrationReview,
+    Device,
+    RecalibrationInterval,
+    Run,
+    Station,
+)
+from app.services import Invalid, audit, certificates, intervals
 
 CURSOR_PREFIX = "review:"
 MAX_PAGE = 1000
@@ -25,7 +35,8 @@ FIELDS = ("record_id", "event", "reviewed_at", "reviewer", "comment", "calibrati
           "threshold", "algorithm_version", "sensitivity", "sensitivity_stderr", "zero_offset_lsb",
           "zero_offset_stderr", "range_min", "range_max", "nonlinearity_pct_fs",
           "asymmetry_pct", "calibrated_at", "run_id", "run_kind", "run_created_at",
-          "station", "profile", "orientation", "radius_m")
+          "station", "profile", "orientation", "radius_m", "limits_version",
+          "certificate_number", "recalibration_interval_days", "recalibration_due_on")
 
 
 def encode_cursor(review_id: int) -> str:
@@ -46,9 +57,20 @@ def decode_cursor(cursor: str | None) -> int:
                   "or no cursor to start from the beginning")
 
 
-def _record(review: CalibrationReview, calibration: Calibration, run: Run, device: Device,
+def _due(session: Session, table: list[RecalibrationInterval], run: Run,
+         device: Device) -> tuple[int | None, str | None]:
+    interval = intervals.interval_for(session, device.model, table)
+    if interval is None:
+        return None, None
+    due_on = intervals.measured_on(run) + timedelta(days=interval.interval_days)
+    return interval.interval_days, due_on.isoformat()
+
+
+def _record(session: Session, table: list[RecalibrationInterval], review: CalibrationReview,
+            calibration: Calibration, run: Run, device: Device,
             station: Station) -> dict[str, Any]:
     record = calibration.record
+    interval_days, due_on = _due(session, table, run, device)
     return {
         "record_id": review.id, "event": review.state,
         "reviewed_at": review.created_at.isoformat(), "reviewer": review.reviewer,
@@ -69,6 +91,10 @@ def _record(review: CalibrationReview, calibration: Calibration, run: Run, devic
         "run_kind": run.kind, "run_created_at": run.created_at.isoformat(),
         "station": station.name, "profile": run.profile_name,
         "orientation": run.orientation, "radius_m": run.radius_m,
+        "limits_version": calibration.limits_version,
+        "certificate_number": certificates.channel_number(calibration.id)
+        if review.state == "approved" else None,
+        "recalibration_interval_days": interval_days, "recalibration_due_on": due_on,
     }
 
 
@@ -90,7 +116,8 @@ def page(session: Session, since: str | None, limit: int,
         .join(Station, Station.id == Run.station_id)
         .where(CalibrationReview.id > after_id)
         .order_by(CalibrationReview.id).limit(limit)).all()
-    records = [_record(*row) for row in rows]
+    table = intervals.list_intervals(session)
+    records = [_record(session, table, *row) for row in rows]
     next_cursor = encode_cursor(records[-1]["record_id"] if records else after_id)
     audit.record(session, actor, "export", "export:calibrations",
                  {"since": since, "count": len(records), "next_cursor": next_cursor})

@@ -29,6 +29,7 @@ from app.services import (
     audit,
     calibrations,
     devices,
+    equipment,
     profiles,
     stations,
 )
@@ -39,8 +40,11 @@ FINISH_OUTCOMES = RUN_FINISHED
 
 def create_run(session: Session, *, station_name: str, device_serial: str, profile_name: str,
                orientation: str, radius_m: float | None, operator: str | None,
-               kind: str = "calibration", actor: str | None = None) -> Run:
-    """A queued run; raises Invalid/NotFound with what was expected."""
+               kind: str = "calibration", actor: str | None = None,
+               reference_override: str | None = None) -> Run:
+    """A queued run; raises Invalid/NotFound with what was expected, Conflict when the
+    station's reference equipment is out of date (services/equipment.py) unless
+    `reference_override` gives an admin's reason (the caller checks the role)."""
     station = stations.get_station(session, station_name)
     if station.revoked:
         raise Conflict(f"station {station_name!r} is revoked and cannot run tests")
@@ -62,6 +66,9 @@ def create_run(session: Session, *, station_name: str, device_serial: str, profi
     audit.record(session, actor or operator or station.name, "start", f"run:{run.id}",
                  {"station": station.name, "device_serial": device.serial,
                   "profile": profile.name, "kind": kind})
+    equipment.attach_references(session, run, profile.needs_radius,
+                                actor=actor or operator or station.name,
+                                override_reason=reference_override)
     return run
 
 

@@ -93,11 +93,14 @@ class SimulatorProcess:
     """`wimucal simulate`: `ports` holds turntable, base_station, truth and control."""
 
     def __init__(self, work_dir: Path, *, seed: int = 1, time_scale: float = 8.0,
-                 extra_args: tuple[str, ...] = ()) -> None:
+                 extra_args: tuple[str, ...] = (), unit: Path | None = None) -> None:
+        """The unit drawn from `seed`, or the one in the truth file `unit` (which the
+        simulator then only reads)."""
         self.log = Path(work_dir) / "simulate.log"
+        which = ("--unit", str(unit)) if unit is not None else \
+            ("--seed", str(seed), "--truth-out", str(Path(work_dir) / "truth.json"))
         self.process = subprocess.Popen(
-            _wimucal("simulate", "--seed", str(seed), "--time-scale", str(time_scale),
-                     "--truth-out", str(Path(work_dir) / "truth.json"), *extra_args),
+            _wimucal("simulate", *which, "--time-scale", str(time_scale), *extra_args),
             cwd=PROJECT_ROOT, stdout=subprocess.PIPE, stderr=self.log.open("ab"), text=True)
         assert self.process.stdout is not None  # stdout=PIPE
         line = self.process.stdout.readline()
