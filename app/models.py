@@ -1,6 +1,7 @@
-"""SQLAlchemy 2 models: stations, devices, profiles, runs, steps, calibrations, audit events,
-users with their browser sessions, read-only API tokens, and acceptance limits; the quality
-system's reference equipment, recalibration intervals and verification results.
+"""SQLAlchemy 2 models: stations, devices, profiles, runs, steps, calibrations, unit
+calibrations, audit events, users with their browser sessions, read-only API tokens, and
+acceptance limits; the quality system's reference equipment, recalibration intervals and
+verification results.
 
 The schema itself is created only by the Alembic migrations in migrations/. Raw samples live in
 `step_samples`, apart from the per-step summary people query ("raw data are attachments, not
@@ -28,6 +29,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 from app.contracts.calibration import ChannelCalibration
+from app.contracts.unit_calibration import UnitCalibration as UnitRecord
 
 RUN_KINDS = ("calibration", "verification", "rerun")
 RUN_STATUSES = ("queued", "running", "completed", "aborted", "error")
@@ -198,6 +200,45 @@ class CalibrationReview(Base):
     comment: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     calibration: Mapped[Calibration] = relationship(back_populates="reviews")
+
+
+class UnitCalibration(Base):
+    """One model of a whole unit from the runs of its plan (app.contracts.unit_calibration);
+    immutable and versioned per device, reviewed by QA as a whole."""
+
+    __tablename__ = "unit_calibrations"
+    __table_args__ = (UniqueConstraint("device_id", "version",
+                                       name="uq_unit_calibrations_device_version"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    device_id: Mapped[int] = mapped_column(ForeignKey("devices.id"))
+    version: Mapped[int] = mapped_column(Integer)
+    plan: Mapped[str] = mapped_column(String(64))
+    algorithm_version: Mapped[str] = mapped_column(String(32))
+    run_ids: Mapped[list[int]] = mapped_column(JSON)
+    flag_count: Mapped[int] = mapped_column(Integer)
+    record: Mapped[dict[str, Any]] = mapped_column(JSON)  # UnitCalibration.to_dict()
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    created_by: Mapped[str] = mapped_column(String(128))
+    qa_state: Mapped[str] = mapped_column(String(16), default="pending")
+    device: Mapped[Device] = relationship()
+    reviews: Mapped[list[UnitCalibrationReview]] = relationship(
+        back_populates="unit_calibration", order_by="UnitCalibrationReview.id")
+
+    @property
+    def model(self) -> UnitRecord:
+        return UnitRecord.from_dict(self.record)
+
+
+class UnitCalibrationReview(Base):
+    __tablename__ = "unit_calibration_reviews"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    unit_calibration_id: Mapped[int] = mapped_column(ForeignKey("unit_calibrations.id"),
+                                                     index=True)
+    state: Mapped[str] = mapped_column(String(16))
+    reviewer: Mapped[str] = mapped_column(String(128))
+    comment: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    unit_calibration: Mapped[UnitCalibration] = relationship(back_populates="reviews")
 
 
 class AuditEvent(Base):

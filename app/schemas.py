@@ -182,7 +182,7 @@ class ConversionValue(BaseModel):
     approved_at: datetime | None
 
 
-class DeviceCalibration(BaseModel):
+class ChannelValues(BaseModel):
     device_serial: str
     model_direction: str = Field(
         "raw_to_physical: value_unit = (code_lsb - zero_offset_lsb) / sensitivity",
@@ -190,7 +190,7 @@ class DeviceCalibration(BaseModel):
     channels: list[ConversionValue]
 
     @classmethod
-    def from_current(cls, device, calibrations) -> DeviceCalibration:
+    def from_current(cls, device, calibrations) -> ChannelValues:
         def approved_at(calibration):
             times = [r.created_at for r in calibration.reviews if r.state == "approved"]
             return times[-1] if times else None
@@ -199,6 +199,88 @@ class DeviceCalibration(BaseModel):
             zero_offset_lsb=c.zero_offset_lsb, sensitivity_stderr=c.sensitivity_stderr,
             zero_offset_stderr=c.zero_offset_stderr, calibration_id=c.id, run_id=c.run_id,
             version=c.version, approved_at=approved_at(c)) for c in calibrations])
+
+
+class UnitReviewPublic(OrmModel):
+    id: int
+    unit_calibration_id: int
+    state: Literal["approved", "rejected"]
+    reviewer: str
+    comment: str | None
+    created_at: datetime
+
+
+class UnitCalibrationPublic(OrmModel):
+    id: int
+    device_serial: str
+    version: int
+    plan: str
+    algorithm_version: str
+    run_ids: list[int] = Field(description="The runs it was built from.")
+    flag_count: int = Field(description="Findings for QA (record.flags).")
+    qa_state: QaState
+    created_at: datetime
+    created_by: str
+
+    @classmethod
+    def of(cls, row) -> UnitCalibrationPublic:
+        return cls.model_validate({**{k: getattr(row, k) for k in cls.model_fields
+                                      if k != "device_serial"},
+                                   "device_serial": row.device.serial})
+
+
+class UnitCalibrationDetail(UnitCalibrationPublic):
+    record: dict[str, Any] = Field(description="The unit model (app.contracts."
+                                   "unit_calibration.UnitCalibration.to_dict()).")
+    reviews: list[UnitReviewPublic]
+
+    @classmethod
+    def of(cls, row) -> UnitCalibrationDetail:
+        public = UnitCalibrationPublic.of(row).model_dump()
+        return cls(**public, record=row.record,
+                   reviews=[UnitReviewPublic.model_validate(r) for r in row.reviews])
+
+
+class PlanItemState(BaseModel):
+    key: str
+    need: str = Field(description="The item in words, e.g. '+y up on the 2000 range'.")
+    state: Literal["missing", "captured", "approved"]
+    stimulus: str
+    orientation: str
+    profiles: list[str] = Field(description="Runs of these profiles satisfy it; the first "
+                                "is proposed.")
+    radius_m: float | None
+    calibrates: list[str]
+    run_ids: list[int]
+
+
+class Completeness(BaseModel):
+    plan: str
+    complete: bool
+    missing: list[str] = Field(description="What is missing, in words.")
+    next: PlanItemState | None = Field(description="The next mounting to run.")
+    items: list[PlanItemState]
+
+    @classmethod
+    def of(cls, state) -> Completeness:
+        items = [PlanItemState(key=i.item.key, need=i.item.need, state=i.state,
+                               stimulus=i.item.stimulus, orientation=i.item.orientation,
+                               profiles=list(i.item.profiles), radius_m=i.item.radius_m,
+                               calibrates=list(i.item.calibrates), run_ids=list(i.run_ids))
+                 for i in state.items]
+        return cls(plan=state.plan.name, complete=state.complete,
+                   missing=[i.need for i in state.missing],
+                   next=next((i for i in items if i.state == "missing"), None), items=items)
+
+
+class DeviceCalibration(BaseModel):
+    device_serial: str
+    at: datetime | None = Field(description="The time asked about (`?at=`), or none: now.")
+    approved_at: datetime = Field(description="When QA approved the unit calibration in force.")
+    unit_calibration: UnitCalibrationDetail
+    completeness: Completeness
+    apply: str = Field("app.calibration.unit.apply_unit(record, codes); docs/calibration.md",
+                       description="How to turn raw codes into physical units with `record`.")
 
 
 class ExportPage(BaseModel):

@@ -281,6 +281,12 @@ class SensorModel:
         self._bias_walk_lsb = np.zeros(len(CHANNEL_NAMES))
         self._last_t_s: float | None = None
 
+    @property
+    def bias_walk_lsb(self) -> np.ndarray:
+        """The bias random walk of every output after the last sample, lsb (the truth a
+        calibration's end-of-run bias is graded against)."""
+        return self._bias_walk_lsb.copy()
+
     def channel_inputs(self, omega_unit_dps, specific_force_unit_g, field_unit_gauss,
                        temp_degC) -> np.ndarray:
         """(n, 13) input of each output along its own sensing axis, in its unit."""

@@ -29,3 +29,16 @@ def channel_axis_family(name: str) -> tuple[str | None, str]:
 def datasheet_conversion(channel: str) -> tuple[float, float] | None:
     """(zero_offset_lsb, sensitivity) for a channel, or None when no datasheet figure exists."""
     return DATASHEET.get(channel_axis_family(channel)[1])
+
+# HMC5843 (docs/hardware.md): 12-bit signed output, -4096 on overflow.
+MAG_OVERFLOW_CODE = -4096
+MAG_RAILS = (-2048, 2047)
+# The temperature channel's analog sensor: 500 mV at 0 degC, 10 mV/degC, 12-bit ADC on 2.5 V
+# (docs/hardware.md). Not calibrated on a turntable: the unit model carries these figures.
+TEMP_ZERO_DEGC_LSB = 0.5 / ADC_REFERENCE_V * ADC_CODES
+TEMP_LSB_PER_DEGC = 0.010 / ADC_REFERENCE_V * ADC_CODES
+
+# Output rails by family (docs/hardware.md): a code there is a saturated reading.
+CODE_RAILS: dict[str, tuple[int, int]] = {"acc": (-512, 511), "gyro_440": (0, ADC_CODES - 1),
+                                          "gyro_2000": (0, ADC_CODES - 1), "mag": MAG_RAILS,
+                                          "temp": (0, ADC_CODES - 1)}

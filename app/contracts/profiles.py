@@ -29,6 +29,8 @@ PROGRAM_VARIABLES: dict[str, float] = {
 PROGRAM_ACCEL_DPS2 = 1000.0
 PROGRAM_SETTLE_S = 0.5
 PROGRAM_MOVE_RATE_DPS = 90.0
+# A static position's dwell: the accelerometer's and the gyros' levels at +-1 g (unit plan).
+STATIC_DWELL_S = 12.0
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,19 @@ def azimuth(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
     return tuple(PlannedStep(0.0, 2.0, angle) for angle in stops_deg)
 
 
+def unitrate(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
+    """Unit-plan rate run, both gyro ranges at once: -2200..+2200 deg/s in 26 steps, 2 s each
+    (dense inside the 440 output's range, sparse out to the 2000 output's)."""
+    magnitudes_dps = (25, 50, 100, 150, 200, 300, 400, 500, 700, 1000, 1400, 1800, 2200)
+    rates_dps = [-float(r) for r in reversed(magnitudes_dps)] + [float(r) for r in magnitudes_dps]
+    return _rate_table(rates_dps, dwell_s=2.0, zero_dwell_s=5.0)
+
+
+def static(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
+    """One static position: the table at rest for one 12 s dwell (re-mount between positions)."""
+    return (PlannedStep(0.0, STATIC_DWELL_S),)
+
+
 def quick(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
     """A short profile for demos and tests."""
     return _rate_table([-300.0, -200.0, -100.0, 100.0, 200.0, 300.0], dwell_s=1.0,
@@ -97,7 +112,7 @@ def quick(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
 class Profile:
     name: str
     program: str            # the controller's stored program, started with `EXEC <program>`
-    stimulus: str           # "rate" | "centripetal" | "azimuth" (app.contracts.rundir.STIMULI)
+    stimulus: str           # "rate" | "centripetal" | "azimuth" | "static" (rundir.STIMULI)
     needs_radius: bool
     table: StepTable
 
@@ -111,6 +126,21 @@ class Profile:
         if self.needs_radius:
             variables[RADIUS_VARIABLE] = check_radius(self.name, radius_m)
         return self.table(variables)
+
+    def table_time_s(self, radius_m: float | None = None) -> float:
+        """How long the table runs this profile: each step's ramp from the previous rate at
+        PROGRAM_ACCEL_DPS2 (a MOVA at PROGRAM_MOVE_RATE_DPS), the settle time and the dwell,
+        then the ramp back to rest."""
+        total_s, rate_dps, angle_deg = 0.0, 0.0, 0.0
+        for step in self.steps(radius_m):
+            if step.stop_angle_deg is None:
+                total_s += abs(step.commanded_rate_dps - rate_dps) / PROGRAM_ACCEL_DPS2
+                rate_dps = step.commanded_rate_dps
+            else:
+                total_s += abs(step.stop_angle_deg - angle_deg) / PROGRAM_MOVE_RATE_DPS
+                angle_deg = step.stop_angle_deg
+            total_s += PROGRAM_SETTLE_S + step.dwell_s
+        return total_s + abs(rate_dps) / PROGRAM_ACCEL_DPS2
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form with the nominal step table, for the server's profiles table.
@@ -137,6 +167,8 @@ PROFILES: dict[str, Profile] = {p.name: p for p in (
     Profile("acctst", "acctst", "centripetal", True, acctst),
     Profile("azimuth", "azimuth", "azimuth", False, azimuth),
     Profile("quick", "quick", "rate", False, quick),
+    Profile("unitrate", "unitrate", "rate", False, unitrate),
+    Profile("static", "static", "static", False, static),
 )}
 
 

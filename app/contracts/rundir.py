@@ -19,7 +19,8 @@ import numpy as np
 
 FORMAT = "wimucal-run/1"
 # "azimuth": the validation program; each step is one move-and-pause segment, every sample kept.
-STIMULI = ("rate", "centripetal", "azimuth")
+# "static": the table at rest (one static position of a unit plan: gravity is the stimulus).
+STIMULI = ("rate", "centripetal", "azimuth", "static")
 
 
 class RunDirError(ValueError):

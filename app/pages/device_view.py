@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 from markupsafe import Markup
 from sqlalchemy.orm import Session
 
-from app.models import Device, Run
+from app.contracts.channels import CHANNEL_NAMES
+from app.models import Device, Run, UnitCalibration
 from app.pages import charts
 from app.pages.outcomes import (
     JudgedCalibration,
@@ -17,8 +18,18 @@ from app.pages.outcomes import (
     role,
     run_outcome,
 )
-from app.services import NotFound, calibrations, devices, equipment, intervals, verification
+from app.services import (
+    Invalid,
+    NotFound,
+    calibrations,
+    devices,
+    equipment,
+    intervals,
+    unit_calibrations,
+    verification,
+)
 from app.services.limits import LimitBook, load_limits
+from app.services.unit_calibrations import PlanState
 
 TREND_QUANTITIES = (("zero_offset_lsb", "zero_offset_stderr", "zero offset (lsb)"),
                     ("sensitivity", "sensitivity_stderr", "sensitivity (lsb per unit)"))
@@ -42,6 +53,9 @@ class DevicePage:
     trend_figures: list[tuple[str, str, Markup]] = field(default_factory=list)  # id, title, json
     due: intervals.UnitDue | None = None      # None: nothing approved yet
     verdicts: dict[int, verification.Verdict] = field(default_factory=dict)  # by run id
+    plan: PlanState | None = None             # None: the device model has no plan
+    plan_channels: list[str] = field(default_factory=list)   # rows of the completeness matrix
+    unit_calibrations: list[UnitCalibration] = field(default_factory=list)   # newest first
 
 
 def _trend_points(runs: list[Run], channel: str, value_key: str, stderr_key: str,
@@ -89,6 +103,14 @@ def device_page(session: Session, serial: str, channel: str | None) -> DevicePag
                                       equipment.today())
     page.verdicts = {run.id: verification.verdict(session, run.id) for run in runs
                      if run.kind == "verification"}
+    try:
+        page.plan = unit_calibrations.plan_state(session, device)
+    except Invalid:
+        page.plan = None
+    if page.plan is not None:
+        informed = {c for item in page.plan.plan.items for c in item.calibrates}
+        page.plan_channels = [c for c in CHANNEL_NAMES if c in informed]
+        page.unit_calibrations = unit_calibrations.list_for_device(session, device.serial)
     if chosen:
         chosen_role = next(role(c) for run in runs for c in run.calibrations
                            if c.channel == chosen)

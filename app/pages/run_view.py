@@ -29,7 +29,8 @@ from app.services.limits import LimitBook, load_limits
 # The channels a live page watches, by stimulus: the outputs on the stimulated axis.
 WATCHED_CHANNELS = {"rate": ("gyro_{axis}_440", "gyro_{axis}_2000"),
                     "azimuth": ("gyro_{axis}_440", "gyro_{axis}_2000"),
-                    "centripetal": ("acc_{axis}",)}
+                    "centripetal": ("acc_{axis}",),
+                    "static": ("acc_{axis}",)}
 SENSOR_TRACE_POINTS_PER_STEP = 120  # enough to see noise and transients, cheap to send
 LIVE_WINDOW_POINTS = 6000           # the browser keeps this many points per live trace
 
@@ -38,7 +39,7 @@ def watched_channels(run: Run) -> list[str]:
     stimulus = run.profile_snapshot["stimulus"]
     try:
         axis, _sign = Mount.parse(run.orientation).aligned(
-            "rate" if stimulus == "azimuth" else stimulus)
+            "rate" if stimulus in ("azimuth", "static") else stimulus)
     except OrientationError:
         return []
     return [pattern.format(axis=axis) for pattern in WATCHED_CHANNELS.get(stimulus, ())]

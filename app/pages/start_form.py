@@ -16,7 +16,16 @@ from sqlalchemy.orm import Session
 
 from app.contracts.orientation import Mount, OrientationError
 from app.models import RUN_KINDS
-from app.services import NotFound, ServiceError, devices, equipment, profiles, stations
+from app.services import (
+    Invalid,
+    NotFound,
+    ServiceError,
+    devices,
+    equipment,
+    profiles,
+    stations,
+    unit_calibrations,
+)
 
 DEFAULT_PROFILE = "gyrtst2p"  # the paper's Gyro Test 2P
 DEFAULT_ORIENTATION = "+z"
@@ -37,6 +46,20 @@ class StartForm:
     @property
     def valid(self) -> bool:
         return not self.errors
+
+
+def propose_next(session: Session, query: dict[str, str]) -> dict[str, str]:
+    """A known unit's form proposes its plan's next mounting, unless a profile was chosen."""
+    if query.get("profile") or not query.get("device_serial"):
+        return query
+    feedback = serial_feedback(session, query["device_serial"])
+    item = feedback.get("next")
+    if item is None:
+        return query
+    proposed = {**query, "profile": item.profiles[0], "orientation": item.orientation}
+    if item.radius_m is not None:
+        proposed["radius_m"] = str(item.radius_m)
+    return proposed
 
 
 def blank_form(query: dict[str, str]) -> StartForm:
@@ -150,4 +173,10 @@ def serial_feedback(session: Session, text: str) -> dict[str, Any]:
         device = devices.get_device(session, serial)
     except NotFound:
         return {"state": "new", "serial": serial}
-    return {"state": "known", "serial": serial, "device": device, "run_count": len(device.runs)}
+    try:
+        plan = unit_calibrations.plan_state(session, device)
+    except Invalid:
+        plan = None   # a model without a calibration plan: nothing to propose
+    return {"state": "known", "serial": serial, "device": device, "run_count": len(device.runs),
+            "plan_complete": plan.complete if plan else None,
+            "next": plan.next_item if plan else None}

@@ -12,6 +12,7 @@ from app.routes import (
     api_imports,
     api_quality,
     api_runs,
+    api_unit_calibrations,
     auth,
 )
 from app.routes.api_errors import MAX_BODY_BYTES, REFUSED_BODY_RESPONSES, Responses
@@ -26,7 +27,7 @@ AUTH_RESPONSES: Responses = {
     **REFUSED_BODY_RESPONSES}
 
 api_router = APIRouter(prefix="/api/v1", max_body_size=MAX_BODY_BYTES)
-for module in (api_devices, api_runs, api_calibrations, api_export, api_catalog, api_imports,
-               api_quality, admin):
+for module in (api_devices, api_runs, api_calibrations, api_unit_calibrations, api_export,
+               api_catalog, api_imports, api_quality, admin):
     api_router.include_router(module.router, responses=AUTH_RESPONSES)
 api_router.include_router(auth.me_router, responses=AUTH_RESPONSES)

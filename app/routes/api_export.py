@@ -38,3 +38,15 @@ def export_calibrations(session: SessionDep, reader: ExportReader, request: Requ
         return PlainTextResponse(_csv(records), media_type="text/csv",
                                  headers={"X-Next-Cursor": next_cursor})
     return ExportPage(records=records, next_cursor=next_cursor)
+
+
+@router.get("/unit-calibrations", response_model=ExportPage, responses={
+    422: {"model": Message, "description": "Malformed cursor or limit."}})
+def export_unit_calibrations(session: SessionDep, reader: ExportReader,
+                             since: str | None = Query(None, description="next_cursor of the "
+                                                       "previous page; omit to start."),
+                             limit: int = Query(100, ge=1, le=export.MAX_PAGE)):
+    """QA decisions on unit calibrations, each with the whole model (docs/export.md)."""
+    records, next_cursor = export.unit_page(session, since, limit, actor=reader.actor)
+    session.commit()
+    return ExportPage(records=records, next_cursor=next_cursor)

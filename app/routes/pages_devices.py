@@ -10,7 +10,7 @@ from fastapi.responses import RedirectResponse
 from app.deps import CurrentUser, QaUser, SessionDep
 from app.pages import device_view
 from app.pages.templating import is_htmx, local_path, render, see_other
-from app.services import Conflict, Invalid, NotFound, calibrations, devices
+from app.services import Conflict, Invalid, NotFound, calibrations, devices, unit_calibrations
 
 router = APIRouter()
 SEARCH_PAGE_SIZE = 50
@@ -63,3 +63,19 @@ def review_calibration(request: Request, session: SessionDep, user: QaUser, cali
     session.commit()
     # The whole page again (HX-Redirect for htmx): the current version may have moved.
     return see_other(request, local_path(next))
+
+
+@router.post("/unit-calibrations/{unit_calibration_id}/review")
+def review_unit_calibration(request: Request, session: SessionDep, user: QaUser,
+                            unit_calibration_id: int, state: str = Form(...),
+                            comment: str = Form("")):
+    """QA approves or rejects the unit calibration as a whole; back to its device's page."""
+    try:
+        unit_calibrations.review(session, unit_calibration_id, state, user.username,
+                                 comment.strip() or None)
+        serial = unit_calibrations.get(session, unit_calibration_id).device.serial
+    except (Invalid, Conflict, NotFound) as exc:
+        return render(request, "error.html", {"message": exc.message}, status_code=exc.status)
+    session.commit()
+    return see_other(request, request.url_for("view_device", serial=serial).path
+                     + f"#unit-calibration-{unit_calibration_id}")

@@ -25,7 +25,7 @@ def _form_page(request: Request, session, hub, form: start_form.StartForm, statu
 
 @router.get("/runs/new")
 def view_start_form(request: Request, session: SessionDep, hub: HubDep, _user: CurrentUser):
-    form = start_form.blank_form(dict(request.query_params))
+    form = start_form.blank_form(start_form.propose_next(session, dict(request.query_params)))
     return _form_page(request, session, hub, form)
 
 

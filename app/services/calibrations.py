@@ -23,8 +23,9 @@ REVIEW_STATES = ("approved", "rejected")
 # Runs whose calibrations may become a unit's conversion values; a verification run checks
 # the values in force (services/verification.py) and never replaces them.
 CALIBRATING_KINDS = ("calibration", "rerun")
-# The azimuth program validates a calibration by integration; it has no line to fit.
-NO_FIT_STIMULI = ("azimuth",)
+# The azimuth program validates by integration and a static position has one stimulus: no
+# line to fit (a static run feeds the unit model, app/calibration/unit).
+NO_FIT_STIMULI = ("azimuth", "static")
 # Serialises review events on PostgreSQL so their ids commit in order (services/export.py).
 REVIEW_LOCK_KEY = 0x57494D55  # "WIMU"
 
@@ -112,15 +113,24 @@ def list_for_run(session: Session, run_id: int) -> list[Calibration]:
                                 .order_by(Calibration.channel, Calibration.version)))
 
 
-def review(session: Session, calibration_id: int, state: str, reviewer: str,
-           comment: str | None) -> CalibrationReview:
-    """Append a QA decision (approved or rejected) and update the cached state."""
+def begin_review(session: Session, state: str, reviewer: str) -> str:
+    """Check a QA decision's state and reviewer and take the review lock; the reviewer's name.
+
+    One lock for per-channel and unit calibration reviews: each feed's ids commit in order.
+    """
     if state not in REVIEW_STATES:
         raise Invalid(f"review state {state!r}: expected one of {', '.join(REVIEW_STATES)}")
     if not (reviewer or "").strip():
         raise Invalid("reviewer: expected the name of the person reviewing")
     if session.get_bind().dialect.name == "postgresql":
         session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": REVIEW_LOCK_KEY})
+    return reviewer.strip()
+
+
+def review(session: Session, calibration_id: int, state: str, reviewer: str,
+           comment: str | None) -> CalibrationReview:
+    """Append a QA decision (approved or rejected) and update the cached state."""
+    reviewer = begin_review(session, state, reviewer)
     calibration = get_calibration(session, calibration_id)
     if calibration.qa_state == state:
         raise Conflict(f"calibration {calibration_id} is already {state}")

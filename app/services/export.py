@@ -1,5 +1,8 @@
 """The production export: calibration review events in commit order, behind an opaque cursor.
 
+Two feeds with the same cursor rules: per-channel calibrations (`page`) and unit calibrations
+(`unit_page`: one QA decision on one unit's whole model, carrying the record).
+
 A record is one QA decision (approved or rejected) on one calibration, carrying that
 calibration's values (docs/export.md), the limits version it was judged by, its certificate
 number (approvals only) and when a unit calibrated by it falls due (services/intervals.py).
@@ -24,10 +27,13 @@ from app.models import (
     RecalibrationInterval,
     Run,
     Station,
+    UnitCalibration,
+    UnitCalibrationReview,
 )
 from app.services import Invalid, audit, certificates, intervals
 
 CURSOR_PREFIX = "review:"
+UNIT_CURSOR_PREFIX = "unit-review:"
 MAX_PAGE = 1000
 # Columns of a record, in CSV order (docs/export.md describes each).
 FIELDS = ("record_id", "event", "reviewed_at", "reviewer", "comment", "calibration_id",
@@ -39,18 +45,18 @@ FIELDS = ("record_id", "event", "reviewed_at", "reviewer", "comment", "calibrati
           "certificate_number", "recalibration_interval_days", "recalibration_due_on")
 
 
-def encode_cursor(review_id: int) -> str:
-    return base64.urlsafe_b64encode(f"{CURSOR_PREFIX}{review_id}".encode()).decode().rstrip("=")
+def encode_cursor(review_id: int, prefix: str = CURSOR_PREFIX) -> str:
+    return base64.urlsafe_b64encode(f"{prefix}{review_id}".encode()).decode().rstrip("=")
 
 
-def decode_cursor(cursor: str | None) -> int:
+def decode_cursor(cursor: str | None, prefix: str = CURSOR_PREFIX) -> int:
     """The review id a cursor points after; 0 for the start. Raises Invalid on a bad cursor."""
     if not cursor:
         return 0
     try:
         text = base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
-        if text.startswith(CURSOR_PREFIX) and text[len(CURSOR_PREFIX):].isdigit():
-            return int(text[len(CURSOR_PREFIX):])
+        if text.startswith(prefix) and text[len(prefix):].isdigit():
+            return int(text[len(prefix):])
     except (binascii.Error, UnicodeDecodeError, ValueError):
         pass
     raise Invalid(f"cursor {cursor!r}: expected a next_cursor value returned by this export, "
@@ -120,5 +126,37 @@ def page(session: Session, since: str | None, limit: int,
     records = [_record(session, table, *row) for row in rows]
     next_cursor = encode_cursor(records[-1]["record_id"] if records else after_id)
     audit.record(session, actor, "export", "export:calibrations",
+                 {"since": since, "count": len(records), "next_cursor": next_cursor})
+    return records, next_cursor
+
+
+def _unit_record(review: UnitCalibrationReview, row: UnitCalibration,
+                 device: Device) -> dict[str, Any]:
+    return {"record_id": review.id, "event": review.state,
+            "reviewed_at": review.created_at.isoformat(), "reviewer": review.reviewer,
+            "comment": review.comment, "unit_calibration_id": row.id,
+            "device_serial": device.serial, "device_model": device.model,
+            "version": row.version, "plan": row.plan,
+            "algorithm_version": row.algorithm_version, "run_ids": row.run_ids,
+            "flag_count": row.flag_count, "calibrated_at": row.created_at.isoformat(),
+            "calibration": row.record}
+
+
+def unit_page(session: Session, since: str | None, limit: int,
+              actor: str = "export") -> tuple[list[dict[str, Any]], str]:
+    """Unit calibration decisions after `since`, oldest first, and the next cursor."""
+    if not 1 <= limit <= MAX_PAGE:
+        raise Invalid(f"limit {limit}: expected 1 to {MAX_PAGE}")
+    after_id = decode_cursor(since, UNIT_CURSOR_PREFIX)
+    rows = session.execute(
+        select(UnitCalibrationReview, UnitCalibration, Device)
+        .join(UnitCalibration, UnitCalibration.id == UnitCalibrationReview.unit_calibration_id)
+        .join(Device, Device.id == UnitCalibration.device_id)
+        .where(UnitCalibrationReview.id > after_id)
+        .order_by(UnitCalibrationReview.id).limit(limit)).all()
+    records = [_unit_record(*row) for row in rows]
+    next_cursor = encode_cursor(records[-1]["record_id"] if records else after_id,
+                                UNIT_CURSOR_PREFIX)
+    audit.record(session, actor, "export", "export:unit-calibrations",
                  {"since": since, "count": len(records), "next_cursor": next_cursor})
     return records, next_cursor

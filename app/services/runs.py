@@ -32,6 +32,7 @@ from app.services import (
     equipment,
     profiles,
     stations,
+    unit_calibrations,
 )
 from app.services import samples as samples_codec
 
@@ -190,6 +191,8 @@ def finish_run(session: Session, run_id: int, outcome: str, reason: str | None,
     run.status, run.reason, run.finished_at = outcome, reason, utcnow()
     if outcome == "completed":
         calibrations.analyse_finished_run(session, run)
+        session.flush()
+        unit_calibrations.after_run(session, run)
     return run
 
 

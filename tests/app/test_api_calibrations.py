@@ -23,16 +23,16 @@ def test_device_history_and_search_ignore_case(client_as, completed_run):
     assert client.get("/api/v1/devices/nobody").status_code == 404
 
 
-def test_current_calibration_needs_an_approval(client_as, completed_run):
+def test_per_channel_values_need_an_approval(client_as, completed_run):
     client = client_as("qa", "qa-kim")
     run_id = completed_run("wimu-8")
-    response = client.get("/api/v1/devices/wimu-8/calibration")
+    response = client.get("/api/v1/devices/wimu-8/channel-values")
     assert response.status_code == 404 and "no approved calibration" in response.json()["detail"]
     target = _aligned(client, run_id)
     review = client.post(f"/api/v1/calibrations/{target['id']}/reviews",
                          json={"state": "approved", "comment": "ok"})
     assert review.status_code == 201 and review.json()["reviewer"] == "qa-kim"
-    current = client.get("/api/v1/devices/WIMU-8/calibration").json()
+    current = client.get("/api/v1/devices/WIMU-8/channel-values").json()
     assert current["model_direction"].startswith("raw_to_physical")
     [channel] = current["channels"]
     assert channel["channel"] == "gyro_z_440" and channel["approved_at"]
@@ -75,7 +75,8 @@ def test_bad_review_is_422(client_as, completed_run, body):
 def test_catalog_lists_profiles_and_stations(client_as, station_name):
     client = client_as("operator")
     names = [p["name"] for p in client.get("/api/v1/profiles").json()]
-    assert names == sorted(["acctst", "azimuth", "gyrfine", "gyrtst2p", "quick"])
+    assert names == sorted(["acctst", "azimuth", "gyrfine", "gyrtst2p", "quick", "static",
+                            "unitrate"])
     assert client.get("/api/v1/stations").json()[0] | {"created_at": None} == {
         "name": "bench-1", "revoked": False, "created_at": None, "last_seen_at": None,
         "online": False}

@@ -6,6 +6,7 @@ Screenshots go to artifacts/screenshots/ for people to look at.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import secrets
@@ -144,12 +145,14 @@ def sim_time_scale() -> float:
     return SIM_TIME_SCALE
 
 
-@pytest.fixture
-def station(server: Server, tmp_path, sim_time_scale: float):
-    """The simulated turntable + WIMU and its agent, connected to `server`."""
+@contextlib.contextmanager
+def running_station(server: Server, tmp_path: Path, *, seed: int = 5,
+                    time_scale: float = SIM_TIME_SCALE, simulate_args: tuple[str, ...] = ()):
+    """The simulated turntable + WIMU and its agent, connected to `server`; yields the
+    simulator's ports (turntable, base_station, truth, control)."""
     simulator = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "simulate", "--seed", "5", "--time-scale",
-         str(sim_time_scale), "--orientation", "+z"], cwd=PROJECT_ROOT,
+        [sys.executable, "-m", "app.cli", "simulate", "--seed", str(seed), "--time-scale",
+         str(time_scale), *simulate_args], cwd=PROJECT_ROOT,
         stdout=subprocess.PIPE, stderr=(tmp_path / "simulate.log").open("ab"), text=True)
     agent = None
     try:
@@ -166,6 +169,14 @@ def station(server: Server, tmp_path, sim_time_scale: float):
         if agent is not None:
             stop_process(agent)
         stop_process(simulator)
+
+
+@pytest.fixture
+def station(server: Server, tmp_path, sim_time_scale: float):
+    """The simulated turntable + WIMU (mounted +z) and its agent, connected to `server`."""
+    with running_station(server, tmp_path, time_scale=sim_time_scale,
+                         simulate_args=("--orientation", "+z")) as ports:
+        yield ports
 
 
 def screenshot(page: Page, name: str) -> Path:
