@@ -81,7 +81,7 @@ def test_a_drift_beyond_the_tolerance_fails_verification_and_one_within_passes(s
                       unit=unit)
         with api_client(server, "operator") as reader:
             verdicts[label] = reader.get(f"/api/v1/runs/{run['id']}/verification").json()
-            current = reader.get(f"/api/v1/devices/{serial}/calibration").json()
+            current = reader.get(f"/api/v1/devices/{serial}/channel-values").json()
             assert {c["calibration_id"] for c in current["channels"]} == approved
 
     within = {(r["channel"], r["quantity"]): r for r in verdicts["within"]["results"]}
