@@ -32,6 +32,9 @@ from tests.pages.conftest import (
 
 TIME_SCALE = 12.0
 RUN_TIMEOUT_S = 240.0
+# The plan is 16 runs, 862 s of table time (72 s at TIME_SCALE) plus each run's start, capture
+# and analysis: on a loaded 2-core box that is minutes, beyond the suite's default 300 s.
+PLAN_TIMEOUT_S = 1200
 PLAN = PLANS["tyndall-imu-v3"]
 
 
@@ -64,6 +67,7 @@ def _run_plan(api, ports, serial: str, log) -> list[int]:
     return run_ids
 
 
+@pytest.mark.timeout(PLAN_TIMEOUT_S)
 def test_the_whole_plan_makes_one_unit_calibration_qa_approves_it(page: Page, server,
                                                                   plan_station):
     ports, truth, work_dir = plan_station

@@ -4,8 +4,11 @@ For every step of every run: its mid-time and duration (seconds since the first 
 from run.json `started_at` plus the WIMU's own `t_s`), the rate and specific force it applied
 in the unit's own axes (app.contracts.orientation: v_unit = R v_table; a level table: +1 g up,
 w^2 r / g0 inward at a radius), and per channel the step statistics of the per-channel engine
-(glitch screening and standard error: app.calibration.step_stats; saturated when on a
-datasheet rail, `_on_rail`).
+(glitch screening and standard error as app.calibration.step_stats, for all channels and
+windows at once: window_stats.py; saturated when PINNED_FRACTION of the samples sit on a
+datasheet rail — the engine's run-wide rule, the run's own extreme codes shared by two steps,
+misfires on a run of two levels, such as a rotation between rests, where the rests are the
+minimum).
 
 A long dwell is cut into windows of about WINDOW_S (each keeps its step's index): the bias
 walks within a 12 s static dwell, and the unit model follows it in time, so the bias at the
@@ -26,8 +29,8 @@ from app.contracts.orientation import Mount
 from app.contracts.rundir import RunData, StepData
 
 from ..datasheet import CODE_RAILS, channel_axis_family
-from ..step_stats import PINNED_FRACTION, step_statistics
 from ..stimulus import centripetal_g, dwell_rate_dps
+from .window_stats import window_statistics
 
 WINDOW_S = 1.0
 
@@ -57,16 +60,6 @@ def started_at_s(run: RunData) -> float:
                          "time (the unit model places runs on one clock)") from None
 
 
-def _on_rail(codes: np.ndarray, rails: tuple[int, int] | None) -> bool:
-    """Saturated: PINNED_FRACTION of the samples on a datasheet rail of the output. (The
-    per-channel engine's rule, the run's own extreme codes shared by two steps, misfires on
-    a run of two levels, such as a rotation between rests, where the rests are the minimum.)"""
-    if rails is None or codes.size == 0:
-        return False
-    pinned = np.count_nonzero((codes <= rails[0]) | (codes >= rails[1]))
-    return bool(pinned >= PINNED_FRACTION * codes.size)
-
-
 def _windows(step: StepData) -> list[StepData]:
     count = max(1, int((step.t_s[-1] - step.t_s[0]) // WINDOW_S))
     if count == 1:
@@ -93,16 +86,8 @@ def run_steps(run: RunData, origin_s: float) -> RunSteps:
         np.zeros(rates.size)
     omega = np.column_stack((np.zeros_like(rates), np.zeros_like(rates), rates)) @ to_unit.T
     force = np.column_stack((inward_g, np.zeros_like(rates), np.ones_like(rates))) @ to_unit.T
-    n_channels = len(run.channels)
-    mean = np.full((len(steps), n_channels), np.nan)
-    var = np.full((len(steps), n_channels), np.nan)
-    usable = np.zeros((len(steps), n_channels), dtype=bool)
-    for c, channel in enumerate(run.channels):
-        rails = CODE_RAILS.get(channel_axis_family(channel.name)[1])
-        for i, stat in enumerate(step_statistics([s.codes[:, c] for s in steps])):
-            mean[i, c], var[i, c] = stat.mean_lsb, stat.stderr_lsb ** 2
-            usable[i, c] = (stat.n >= 2 and bool(np.isfinite(stat.stderr_lsb))
-                            and stat.stderr_lsb > 0 and not _on_rail(steps[i].codes[:, c], rails))
+    rails = [CODE_RAILS.get(channel_axis_family(c.name)[1]) for c in run.channels]
+    mean, var, usable = window_statistics([s.codes for s in steps], rails)
     first = np.array([s.t_s[0] for s in steps])
     last = np.array([s.t_s[-1] for s in steps])
     return RunSteps(run_id=str(header.get("run_id") or run.path.name), stimulus=stimulus,
