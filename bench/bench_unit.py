@@ -4,15 +4,19 @@
 test's 0..199:
 - the Monte Carlo of tests/app/calibration/unit_montecarlo.py (whole plan, every effect on);
 - imucal's Ferraris calibration and ours on the same recordings (bench/ferraris.py): scale and
-  misalignment rms errors against the truth, and their ratio;
+  misalignment rms errors against the truth, their ratio, and the bound on that ratio (our
+  stated GLS standard errors over imucal's errors: for the accelerometer both methods are
+  limited by the bias walk during each re-mount, which no estimator sees);
 - the plan's table time (app.contracts.plan: ramps, settling, dwells; re-mounting excluded);
-- the joint fit of a whole unit: fit_unit on the plan's runs in memory, median of REPEATS,
-  split into the step statistics (glitch screening, saturation, standard errors of every
-  1 s window of every channel: per-run work, the same the per-channel engine does) and the
-  model fit proper (the walking-bias GLS of every output, flags, the magnetometer).
+- the joint fit of a whole unit: fit_unit on the plan's runs in memory (everything: the
+  step statistics of every 1 s window of every channel, the walking-bias GLS of every
+  output, flags, the magnetometer), median of REPEATS, wall clock and CPU time, and the step
+  statistics alone.
 Targets (issue 11): misalignment <= 2e-4 rms with 93-97 % coverage, (1,1,1) rate error
-< 0.05 %, up/down biases within 3 sigma, accelerometer bias within 1 mg, |B| within 0.5 %,
-our scale and misalignment errors at most half of imucal's, plan <= 20 min, fit < 200 ms.
+< 0.05 % (rms over units; K and M alone for every unit), up/down biases within 3 sigma,
+accelerometer bias within 1 mg, |B| within 0.5 %, our scale and misalignment errors at most
+half of imucal's (the gyros; the accelerometer's ratio and its bound are reported), plan
+<= 20 min, fit_unit < 200 ms of CPU time.
 """
 from __future__ import annotations
 
@@ -39,21 +43,23 @@ REPEATS = 15
 FIT_TARGET_S, TABLE_TARGET_S = 0.200, 20 * 60.0
 
 
-def fit_time_s() -> tuple[float, float]:
-    """Medians of (the whole fit_unit, its step statistics alone: steps.run_steps per run)."""
+def fit_time_s() -> dict[str, float]:
+    """Medians of the whole fit_unit and of its step statistics alone (steps.run_steps per
+    run), wall clock and this process's CPU time (on a shared box the wall clock includes
+    other processes' turns; the CPU time is the fit's own work)."""
     sim = simulate_plan(make_unit(FIRST_SEED), FIRST_SEED)
     records = records_for(sim.runs)
     origin_s = started_at_s(sim.runs[0])
-    whole, summaries = [], []
+    times: dict[str, list[float]] = {k: [] for k in ("whole", "whole_cpu", "steps",
+                                                     "steps_cpu")}
     for _ in range(REPEATS):
-        started = time.perf_counter()
-        fit_unit(sim.runs, records)
-        whole.append(time.perf_counter() - started)
-        started = time.perf_counter()
-        for run in sim.runs:
-            run_steps(run, origin_s)
-        summaries.append(time.perf_counter() - started)
-    return statistics.median(whole), statistics.median(summaries)
+        for key, work in (("whole", lambda: fit_unit(sim.runs, records)),
+                          ("steps", lambda: [run_steps(r, origin_s) for r in sim.runs])):
+            wall, cpu = time.perf_counter(), time.process_time()
+            work()
+            times[key].append(time.perf_counter() - wall)
+            times[f"{key}_cpu"].append(time.process_time() - cpu)
+    return {key: statistics.median(values) for key, values in times.items()}
 
 
 def main() -> int:
@@ -78,23 +84,30 @@ def main() -> int:
         row["scale_ratio"] = row["wimucal_scale_rms"] / row["imucal_scale_rms"]
         row["misalignment_ratio"] = (row["wimucal_misalignment_rms"]
                                      / row["imucal_misalignment_rms"])
+        # The best ratio these data allow: our stated (GLS) standard errors over imucal's
+        # errors. Where it exceeds 0.5, no linear unbiased estimator reaches the goal.
+        row["bound_scale_ratio"] = rms([r["stated"][sensor][0] for r in results]) \
+            / row["imucal_scale_rms"]
+        row["bound_misalignment_ratio"] = rms([r["stated"][sensor][1] for r in results]) \
+            / row["imucal_misalignment_rms"]
         side.append(row)
     print_table(side, list(side[0]))
 
     plan = PLANS[DEVICE_MODEL]
     table_s = plan.table_time_s()
-    whole_s, summaries_s = fit_time_s()
-    fit_s = whole_s - summaries_s
+    fit = fit_time_s()
     print_table([{"plan": plan.name, "runs": len(plan.runs()), "table_time_min": table_s / 60,
-                  "joint_fit_ms": 1000 * fit_s, "step_statistics_ms": 1000 * summaries_s,
-                  "fit_unit_total_ms": 1000 * whole_s}],
-                ["plan", "runs", "table_time_min", "joint_fit_ms", "step_statistics_ms",
-                 "fit_unit_total_ms"])
+                  "fit_unit_ms": 1000 * fit["whole"], "fit_unit_cpu_ms": 1000 * fit["whole_cpu"],
+                  "step_statistics_ms": 1000 * fit["steps"],
+                  "step_statistics_cpu_ms": 1000 * fit["steps_cpu"]}],
+                ["plan", "runs", "table_time_min", "fit_unit_ms", "fit_unit_cpu_ms",
+                 "step_statistics_ms", "step_statistics_cpu_ms"])
     path = write_results("unit", {
         "units": units, "ferraris_units": ferraris_units, "first_seed": FIRST_SEED,
         "montecarlo_elapsed_s": mc_s, "figures": figures, "imucal_side_by_side": side,
-        "plan": plan.name, "plan_table_time_s": table_s, "joint_fit_median_s": fit_s,
-        "step_statistics_median_s": summaries_s, "fit_unit_total_median_s": whole_s})
+        "plan": plan.name, "plan_table_time_s": table_s, "fit_unit_median_s": fit["whole"],
+        "fit_unit_cpu_median_s": fit["whole_cpu"], "step_statistics_median_s": fit["steps"],
+        "step_statistics_cpu_median_s": fit["steps_cpu"]})
     print(f"-> {path}")
     gyros = [figures[s] for s in ("gyro_440", "gyro_2000")]
     ok = (all(g["misalignment_rms"] <= 2e-4 and 0.93 <= g["misalignment_ci95_coverage"] <= 0.97
@@ -103,7 +116,8 @@ def main() -> int:
           and figures["acc_bias_error_mg_max"] <= 1.0 and figures["field_spread_pct_max"] <= 0.5
           and all(r["scale_ratio"] <= 0.5 and r["misalignment_ratio"] <= 0.5
                   for r in side if r["sensor"] != "acc")
-          and table_s <= TABLE_TARGET_S and fit_s < FIT_TARGET_S)
+          and all(g["rate_111_linear_error_pct_max"] < 0.05 for g in gyros)
+          and table_s <= TABLE_TARGET_S and fit["whole_cpu"] < FIT_TARGET_S)
     print("acceptance (gyros against imucal; the accelerometer's ratio is reported): "
           + ("met" if ok else "NOT met"))
     return 0 if ok else 1

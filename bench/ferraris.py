@@ -24,11 +24,13 @@ from imucal import FerrarisSignalRegions, TurntableCalibration
 
 from agent.sim.wimu import SensorModel, UnitTruth, kinematics
 from app.calibration.unit import fit_unit
+from app.calibration.unit.triads import AXES
 from app.contracts.channels import CHANNEL_NAMES, CHANNELS
 from app.contracts.orientation import Mount
 from app.contracts.plan import CalibrationPlan, PlanItem
 from app.contracts.profiles import PROGRAM_ACCEL_DPS2, PROGRAM_SETTLE_S
 from app.contracts.rundir import Channel, RunData, StepData
+from app.contracts.unit_calibration import Triad
 from app.contracts.units import STANDARD_GRAVITY_M_S2
 from tests.app.calibration.unit_montecarlo import (
     DEVICE_MODEL,
@@ -135,17 +137,31 @@ def errors(km: np.ndarray, truth: UnitTruth, sensor: str) -> tuple[np.ndarray, n
     return scale / true_scale - 1, (m - true_m)[~np.eye(3, dtype=bool)]
 
 
+def stated_stderrs(triad: Triad) -> tuple[np.ndarray, np.ndarray]:
+    """(relative scale stderrs (3,), misalignment stderrs (6,)) from the triad's covariance."""
+    scale = np.array([triad.stderr(f"K_{a}") for a in AXES]) / np.array(
+        triad.scale_lsb_per_unit)
+    return scale, np.array([triad.stderr(f"M_{AXES[i]}{AXES[j]}") for i in range(3)
+                            for j in range(3) if i != j])
+
+
 def compare(seed: int) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Errors of imucal and of ours per sensor, and our stated standard errors ("stated"):
+    the GLS posterior of the walking-bias model, the best variance any linear unbiased
+    estimator reaches on these data when the model is the simulator's (white noise plus a
+    bias random walk); the Monte Carlo checks it covers the errors."""
     truth = make_unit(seed)
     runs, regions, rotating = record(truth, seed)
     ours = fit_unit(runs, {}, PLAN)
-    out: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {"imucal": {}, "wimucal": {}}
+    out: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] = {
+        "imucal": {}, "wimucal": {}, "stated": {}}
     for gyro in ("gyro_440", "gyro_2000"):
         for sensor, km in imucal_matrices(regions, rotating, gyro).items():
             out["imucal"][sensor] = errors(km, truth, sensor)
     for triad in (*ours.gyro, ours.accelerometer):
         km = np.diag(triad.scale_lsb_per_unit) @ np.array(triad.misalignment)
         out["wimucal"][triad.sensor] = errors(km, truth, triad.sensor)
+        out["stated"][triad.sensor] = stated_stderrs(triad)
     return out
 
 

@@ -6,21 +6,24 @@ mount is physical), starts each of the plan's runs through the REST API, and the
 completes the plan: the server fits one unit calibration. QA opens the device page in
 Chromium, sees the plan complete in the completeness matrix, approves the unit as a whole;
 then the unit calibration is in force, the export carries it with every channel, and both
-imucal files load with imucal's own loader.
+imucal files load with imucal's own loader and calibrate as apply_unit does.
 """
 from __future__ import annotations
 
 import json
 from contextlib import closing
 
+import numpy as np
 import pytest
 from imucal.management import load_calibration_info
 from playwright.sync_api import Page, expect
 
 from agent.sim.station import send_control
+from app.calibration.unit import apply_unit
 from app.contracts.channels import CHANNEL_NAMES
 from app.contracts.plan import PLANS
 from app.contracts.unit_calibration import UnitCalibration
+from app.contracts.units import STANDARD_GRAVITY_M_S2
 from tests.pages.conftest import (
     QA,
     STATION,
@@ -108,5 +111,20 @@ def test_the_whole_plan_makes_one_unit_calibration_qa_approves_it(page: Page, se
             path = work_dir / f"imucal-{gyro_range}.json"
             path.write_text(text)
             info = load_calibration_info(path)
-            assert info.K_a.shape == info.K_g.shape == info.K_ga.shape == (3, 3)
             assert f"gyro_x_{gyro_range}" in info.comment
+            _assert_imucal_applies_the_record(info, record, gyro_range)
+
+
+def _assert_imucal_applies_the_record(info, record: UnitCalibration, gyro_range: str) -> None:
+    """imucal's calibrate() of the downloaded file gives apply_unit's values for the
+    accelerometer and the gyro range: the file carries those six channels' model."""
+    rng = np.random.default_rng(11)
+    codes = np.zeros((50, len(CHANNEL_NAMES)))
+    acc_cols = [CHANNEL_NAMES.index(n) for n in record.accelerometer.channels]
+    gyr_cols = [CHANNEL_NAMES.index(n) for n in record.triad(f"gyro_{gyro_range}").channels]
+    codes[:, acc_cols] = rng.integers(-300, 300, (50, 3))
+    codes[:, gyr_cols] = rng.integers(1000, 3000, (50, 3))
+    ours = apply_unit(record, codes)
+    acc, gyr = info.calibrate(codes[:, acc_cols], codes[:, gyr_cols], "lsb", "lsb")
+    assert np.max(np.abs(acc / STANDARD_GRAVITY_M_S2 - ours[:, acc_cols])) < 1e-9
+    assert np.max(np.abs(gyr - ours[:, gyr_cols])) < 1e-9

@@ -51,7 +51,9 @@ def _ellipsoid(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x, y, z = (points / scale).T
     design = np.column_stack((x * x, y * y, z * z, 2 * x * y, 2 * x * z, 2 * y * z,
                               2 * x, 2 * y, 2 * z))
-    v, *_ = np.linalg.lstsq(design, np.ones(x.size), rcond=None)
+    # Normal equations, not lstsq's SVD: 9 columns of points scaled into [-1, 1] are well
+    # conditioned, and the SVD of 60 000 rows was a quarter of the whole unit fit's time.
+    v = np.linalg.solve(design.T @ design, design.sum(axis=0))
     quad = np.array([[v[0], v[3], v[4]], [v[3], v[1], v[5]], [v[4], v[5], v[2]]])
     centre = -np.linalg.solve(quad, v[6:9])
     k = 1.0 + centre @ quad @ centre

@@ -7,8 +7,9 @@ ddof=1 spread and standard error with the rounding term), without its per-channe
 per-window Python loop: the unit model cuts a plan into ~450 windows of 13 channels, and
 that loop was ~300 ms of a 320 ms fit. Windows with the same number of samples are stacked
 into one (windows, channels, samples) array, so medians, MADs and sums run once per length.
-The codes are integers, so the clean sums are exact and the mean equals step_stats' to the
-last bit; the spread agrees to rounding (tests/app/calibration/unit/test_window_stats.py).
+The codes are integers, so the clean sums are exact: the mean equals step_stats' to the last
+bit, and the spread, from exact integer sums of squares, agrees to rounding
+(tests/app/calibration/unit/test_window_stats.py).
 
 Only what the unit model reads is computed: its saturation rule is `on a datasheet rail`
 (steps.py), not step_stats' run-wide pinned/collapsed rules.
@@ -39,16 +40,18 @@ def _stack_statistics(block: np.ndarray, low: np.ndarray, high: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """block (windows, channels, samples) of integer codes -> mean, squared stderr, usable."""
     twice_distance = np.abs(2 * block - _twice_median(block))
-    # step_stats' floats, exactly: distance and MAD are halves and quarters of integers.
-    distance = twice_distance / 2.0
-    mad = _twice_median(twice_distance) / 4.0
-    scale = np.maximum(1.4826 * mad, MIN_SCALE_LSB)
-    keep = distance <= GLITCH_MADS * scale
+    # step_stats' rule, exactly: distance > GLITCH_MADS * max(1.4826 MAD, MIN_SCALE_LSB), here
+    # on twice the distance (integers) and four times the MAD (an integer).
+    scale = np.maximum(1.4826 * (_twice_median(twice_distance) / 4.0), MIN_SCALE_LSB)
+    keep = twice_distance <= 2 * GLITCH_MADS * scale
+    clean = np.where(keep, block, 0)
     n = keep.sum(axis=2)
-    total = np.where(keep, block, 0).sum(axis=2)
+    total = clean.sum(axis=2)
+    # n sum(c^2) - (sum c)^2 is an exact integer (codes < 2^13, windows < 2^16 samples).
+    spread_sum = n * np.einsum("ijk,ijk->ij", clean, clean) - total * total
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = total / n
-        spread2 = np.where(keep, (block - mean[..., None]) ** 2, 0.0).sum(axis=2) / (n - 1)
+        spread2 = spread_sum / (n * (n - 1.0))
     std = np.where(n > 1, np.sqrt(spread2), np.nan)
     stderr = np.hypot(std / np.sqrt(np.maximum(n, 1)), rounding_error_lsb(np.nan_to_num(std)))
     stderr = np.where(n > 1, stderr, np.nan)

@@ -15,7 +15,10 @@ Truth, from the simulator's parameters and state, never from the method under te
 - biases: the zero-input code at the end of the plan: offset + tempco (T_end - 25 degC) + the
   SensorModel's walk state then (`bias_walk_lsb`);
 - the (1,1,1) check: noiseless codes (expected_codes plus that walk) of a rotation of
-  RATE_CHECK_DPS about (1,1,1)/sqrt(3), gravity along the axis, through apply_unit;
+  RATE_CHECK_DPS about (1,1,1)/sqrt(3), gravity along the axis, through apply_unit; three
+  figures per unit: the rate error with the bias of the plan's end; from +w and -w, where
+  the bias and the g-sensitivity term cancel (K, M and the unit's cubic); and that on codes
+  less the unit's own cubic (K and M alone: the nonlinearity stays per channel);
 - |B|: noiseless magnetometer codes over FIELD_DIRECTIONS random orientations in Earth's
   field through apply_unit, their magnitudes' spread.
 """
@@ -149,7 +152,8 @@ class UnitErrors:
     bias_z: dict[str, np.ndarray]
     acc_bias_error_mg: np.ndarray
     rate_error_pct: dict[str, float]              # (1,1,1) rotation, per gyro range
-    rate_pm_error_pct: dict[str, float]           # the same from +w and -w (bias cancels)
+    rate_pm_error_pct: dict[str, float]           # the same from +w and -w (bias and G a cancel)
+    rate_linear_error_pct: dict[str, float]       # that, less the unit's cubic: K and M alone
     up_down_z: np.ndarray                         # every up-down pair statistic
     field_spread_pct: float                       # (max - min) / mean of |B|, %
     flags: int
@@ -205,16 +209,24 @@ def evaluate(sim: SimulatedPlan, cal: UnitCalibration, pairs) -> UnitErrors:
             [triad.stderr(f"b_{a}") for a in "xyz"])
     acc_scale, _ = _truth_matrices(sim.truth, "acc")
     axis = np.ones(3) / math.sqrt(3)
-    rate_err, rate_pm_err = {}, {}
+    rate_err, rate_pm_err, rate_linear_err = {}, {}, {}
+    cubic = np.array([sim.truth.channels[n].cubic_lsb_per_unit3 for n in CHANNEL_NAMES])
     for triad in cal.gyro:
         omega = np.array([1.0, -1.0])[:, None] * RATE_CHECK_DPS[triad.sensor] * axis
-        codes = _noiseless(sim, omega, np.tile(axis, (2, 1)), np.tile([0.2, 0.0, -0.4], (2, 1)))
+        force, field = np.tile(axis, (2, 1)), np.tile([0.2, 0.0, -0.4], (2, 1))
+        codes = _noiseless(sim, omega, force, field)
         cols = [CHANNEL_NAMES.index(n) for n in triad.channels]
-        measured = apply_unit(cal, codes)[:, cols]
+        # The same codes less the triad's own cubic: what the linear model is asked to carry.
+        inputs = sim.model.channel_inputs(omega, force, field, 25.0)
+        linear = codes.copy()
+        linear[:, cols] -= cubic[cols] * inputs[:, cols] ** 3
+        measured, measured_linear = (apply_unit(cal, c)[:, cols] for c in (codes, linear))
         per_cent = 100 / RATE_CHECK_DPS[triad.sensor]
         rate_err[triad.sensor] = float(np.linalg.norm(measured[0] - omega[0]) * per_cent)
         rate_pm_err[triad.sensor] = float(np.linalg.norm((measured[0] - measured[1]) / 2
                                                          - omega[0]) * per_cent)
+        rate_linear_err[triad.sensor] = float(np.linalg.norm(
+            (measured_linear[0] - measured_linear[1]) / 2 - omega[0]) * per_cent)
     rng = np.random.default_rng([sim.truth.unit_id, 13])
     directions = rng.normal(size=(FIELD_DIRECTIONS, 3))
     directions /= np.linalg.norm(directions, axis=1)[:, None]
@@ -227,7 +239,7 @@ def evaluate(sim: SimulatedPlan, cal: UnitCalibration, pairs) -> UnitErrors:
         seed=sim.truth.unit_id, misalignment_error=mis_err, misalignment_z=mis_z,
         scale_error_rel=scale_err, scale_z=scale_z, bias_error_lsb=bias_err, bias_z=bias_z,
         acc_bias_error_mg=1000 * bias_err["acc"] / acc_scale, rate_error_pct=rate_err,
-        rate_pm_error_pct=rate_pm_err,
+        rate_pm_error_pct=rate_pm_err, rate_linear_error_pct=rate_linear_err,
         up_down_z=np.array([p.z for p in pairs if p.kind == "up-down-bias"]),
         field_spread_pct=float(100 * (magnitude.max() - magnitude.min()) / magnitude.mean()),
         flags=len(cal.flags))
@@ -263,6 +275,9 @@ def summarise(results: list[UnitErrors]) -> dict:
             rate_pm = np.array([r.rate_pm_error_pct[sensor] for r in results])
             out[sensor]["rate_111_pm_error_pct_rms"] = float(np.sqrt(np.mean(rate_pm ** 2)))
             out[sensor]["rate_111_pm_error_pct_max"] = float(rate_pm.max())
+            linear = np.array([r.rate_linear_error_pct[sensor] for r in results])
+            out[sensor]["rate_111_linear_error_pct_rms"] = float(np.sqrt(np.mean(linear ** 2)))
+            out[sensor]["rate_111_linear_error_pct_max"] = float(linear.max())
     acc_mg = np.concatenate([r.acc_bias_error_mg for r in results])
     up_down = np.concatenate([r.up_down_z for r in results])
     spread = np.array([r.field_spread_pct for r in results])
