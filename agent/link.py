@@ -47,6 +47,17 @@ from app.contracts.protocol import (
 log = logging.getLogger(__name__)
 
 
+# Refusals that say the run itself can never take a message from this station.
+_WHOLE_RUN_CODES = frozenset({"unknown_run", "foreign_run", "run_not_started"})
+
+
+def _refuses_whole_run(error: ServerError) -> bool:
+    """Whether a non-retryable refusal sets aside the whole run, not just its message: the run
+    takes nothing of ours, or its header was refused (its steps could never follow it)."""
+    return error.code in _WHOLE_RUN_CODES or (
+        error.index == "started" and error.code in ("bad_header", "header_mismatch"))
+
+
 class Link:
     """One station's connection to the server, kept up by a background thread."""
 
@@ -230,7 +241,12 @@ class Link:
         elif isinstance(message, (Start, Abort)):
             self.on_command(message)
         elif isinstance(message, ServerError):
-            log.error("server error: %s", message.message)
+            log.error("server error (%s): %s", message.code, message.message)
+            if not message.retryable and message.run_id is not None:
+                whole_run = _refuses_whole_run(message)
+                if whole_run or message.index is not None:
+                    self.spool.set_aside(message.run_id, None if whole_run else message.index,
+                                         message.message)
 
     def _send_loop(self, ws: ClientConnection) -> None:
         """Send the spool from its start (the resend), then whatever is put (new or replaced),

@@ -4,6 +4,10 @@ One file per message, `SEQ.json` in send order, written to a temporary name, fsy
 renamed (then the directory fsynced), so a crash or power cut leaves either the whole message
 or none of it. A file is deleted only when the server acknowledges its message, never
 because an upload failed. After a restart the spool reloads what it holds, in order.
+
+A message the server refuses for good (an `error` with `retryable` false) is set aside:
+renamed `SEQ.refused`, the server's reason beside it in `SEQ.reason`, and never resent; a
+person decides what it was. Nothing the agent captured is deleted by a refusal.
 """
 from __future__ import annotations
 
@@ -105,6 +109,26 @@ class Spool:
             del self._entries[seq]
             self._path(seq).unlink(missing_ok=True)
         return True
+
+    def set_aside(self, run_id: int, subject: AckSubject | None, reason: str) -> int:
+        """Stop resending the refused message (every message of the run if `subject` is None);
+        kept on disk as .refused with the reason. The number of messages set aside."""
+        with self._lock:
+            keys = [key for key in self._seq_of if key[0] == run_id
+                    and (subject is None or key[1] == subject)]
+            for key in keys:
+                seq = self._seq_of.pop(key)
+                del self._entries[seq]
+                path = self._path(seq)
+                path.with_suffix(".reason").write_text(reason + "\n", encoding="utf-8")
+                if path.exists():
+                    os.replace(path, path.with_suffix(".refused"))
+            if keys:
+                _fsync_dir(self.directory)
+        for key in keys:
+            log.error("run %s %s refused for good by the server, set aside in %s: %s",
+                      key[0], key[1], self.directory, reason)
+        return len(keys)
 
     def holds(self, run_id: int, subject: AckSubject) -> bool:
         """Whether a message of this key waits for its ack."""

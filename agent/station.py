@@ -315,6 +315,7 @@ class StationAgent:
                          header: dict | None) -> None:
         """Spool the run's end, then record that it is reported, so a restart never ends the
         run a second time."""
-        self.link.send(RunFinished(run_id=run_id, outcome=outcome, reason=reason[:2000],
-                                   steps_total=steps, header=header))
+        self.link.send(RunFinished.model_validate(
+            {"run_id": run_id, "outcome": outcome, "reason": reason[:2000],
+             "steps_total": steps, "header": header}))
         self._record_reported(run_id, "finished")

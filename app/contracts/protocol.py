@@ -43,8 +43,36 @@ CLOSE_REPLACED = 4009         # another connection authenticated with the same t
 CLOSE_STORAGE_FAILED = 1011   # the server could not store a message; reconnect and resend
 FATAL_CLOSE_CODES = frozenset({CLOSE_BAD_TOKEN, CLOSE_BAD_VERSION, CLOSE_REPLACED})
 
-# Capture outcomes (agent.capture.CaptureResult.outcome).
-OUTCOMES = ("completed", "aborted", "error")
+# Stable codes of the server's `error` frames (docs/agent-protocol.md, "Refusals"), and whether
+# resending the same message can ever succeed. A non-retryable message is set aside by the
+# agent (agent/spool.py) instead of being resent forever.
+ERROR_CODES: dict[str, bool] = {
+    "malformed": False,          # not JSON, unknown type, a field missing or of the wrong type
+    "too_large": False,          # over MAX_MESSAGE_BYTES
+    "unexpected_hello": False,   # a hello after the first message
+    "unknown_run": False,        # no run with this id
+    "foreign_run": False,        # the run belongs to another station
+    "run_not_started": False,    # the server refused to start this run (offline, busy)
+    "bad_header": False,         # the header does not follow the schema
+    "header_mismatch": False,    # the header contradicts its run (serial, station, mount, plan)
+    "header_conflict": False,    # a different header than the one stored
+    "outside_plan": False,       # a step index beyond the run's planned steps
+    "bad_step": False,           # samples disagree with their counts, time does not increase...
+    "step_conflict": False,      # a different payload for a stored step
+    "refused": False,            # any other refusal; the message says why
+    "before_start": True,        # a step or run_finished before the run's run_started is stored
+    "internal": True,            # a fault of the server's; a fixed server may take the resend
+    "storage_failed": True,      # the database failed; the connection closes with 1011
+    "bad_hello": False,          # then close 4003
+    "bad_token": False,          # then close 4001
+    "bad_version": False,        # then close 4002
+    "replaced": False,           # then close 4009
+}
+ErrorCode = Literal["malformed", "too_large", "unexpected_hello", "unknown_run", "foreign_run",
+                    "run_not_started", "bad_header", "header_mismatch", "header_conflict",
+                    "outside_plan", "bad_step", "step_conflict", "refused", "before_start",
+                    "internal", "storage_failed", "bad_hello", "bad_token", "bad_version",
+                    "replaced"]
 
 RunId = Annotated[int, Field(ge=1)]
 StepIndex = Annotated[int, Field(ge=0, le=100_000)]
@@ -52,11 +80,21 @@ Text = Annotated[str, Field(max_length=MAX_TEXT_CHARS)]
 
 
 class ProtocolError(ValueError):
-    """A message that does not follow the protocol; the text says what was expected."""
+    """A message that does not follow the protocol; the text says what was expected.
+
+    `code` is its ERROR_CODES entry; `run_id` and `index` name the message refused, as far as
+    its JSON said (None when it did not, or not as the right type)."""
+
+    def __init__(self, message: str, code: str = "malformed", run_id: int | None = None,
+                 index: int | str | None = None) -> None:
+        super().__init__(message)
+        self.code, self.run_id, self.index = code, run_id, index
 
 
 class _Message(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # Strict: no text for a number, no number for a bool; a field the other end does not know
+    # is refused.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     def to_json(self) -> str:
         return self.model_dump_json()
@@ -74,14 +112,14 @@ def _b64_array(text: str, dtype: str, count: int, field: str) -> np.ndarray:
     return np.frombuffer(raw, dtype=dtype)
 
 
-def _smallest_int_dtype(codes: np.ndarray) -> str:
+def _smallest_int_dtype(codes: np.ndarray) -> Literal["<i2", "<i4"]:
     if not codes.size:
         return "<i2"
     low, high = int(codes.min()), int(codes.max())
-    for dtype in ("<i2", "<i4"):
-        info = np.iinfo(dtype)
-        if info.min <= low and high <= info.max:
-            return dtype
+    if np.iinfo("<i2").min <= low and high <= np.iinfo("<i2").max:
+        return "<i2"
+    if np.iinfo("<i4").min <= low and high <= np.iinfo("<i4").max:
+        return "<i4"
     raise ValueError(f"codes: raw codes {low}..{high} do not fit in int32")
 
 
@@ -158,8 +196,8 @@ class Status(_Message):
     state: str = Field(max_length=32)   # TestState value, or "idle" between runs
     table_rate_dps: float | None = None
     accelerating: bool = False
-    step_index: int | None = None
-    steps_total: int | None = None
+    step_index: int | None = None        # the step the table is in now
+    steps_total: int | None = None       # the run's planned step count (its profile's)
     steps_written: int | None = None     # steps closed and on the agent's disk
     elapsed_s: float | None = None       # wall time since the run started
     estop: bool = False
@@ -241,8 +279,23 @@ class Ack(_Message):
 
 
 class ServerError(_Message):
+    """A refusal. `run_id`/`index` name the message refused (null when the frame named none);
+    `retryable` False: resending the same message can never succeed (ERROR_CODES)."""
+
     type: Literal["error"] = "error"
+    code: ErrorCode
+    retryable: bool
     message: Text
+    run_id: RunId | None = None
+    index: AckSubject | None = None
+
+
+def refusal(code: str, message: str, run_id: int | None = None,
+            index: int | str | None = None) -> ServerError:
+    """The error frame for a refusal of `code` (retryable as ERROR_CODES says)."""
+    return ServerError.model_validate({"code": code, "retryable": ERROR_CODES[code],
+                                       "message": message[:MAX_TEXT_CHARS],
+                                       "run_id": run_id, "index": index})
 
 
 ServerMessage = Annotated[Welcome | Start | Abort | Ack | ServerError,
@@ -332,14 +385,29 @@ def _parse(frame: str | bytes, adapter: TypeAdapter[Any], types: str) -> Any:
     size = len(frame.encode("utf-8"))
     if size > MAX_MESSAGE_BYTES:
         raise ProtocolError(f"message of {size} bytes exceeds the limit of "
-                            f"{MAX_MESSAGE_BYTES} bytes")
+                            f"{MAX_MESSAGE_BYTES} bytes", "too_large")
     data = _load_json(frame)
     if not isinstance(data, dict) or "type" not in data:
         raise ProtocolError(f"expected a JSON object with a 'type' field, one of: {types}")
     try:
         return adapter.validate_python(data)
     except ValidationError as exc:
-        raise ProtocolError(f"bad {str(data['type'])[:40]!r} message: {_describe(exc)}") from None
+        raise ProtocolError(f"bad {str(data['type'])[:40]!r} message: {_describe(exc)}",
+                            "malformed", *_names(data)) from None
+
+
+def _names(data: dict[str, Any]) -> tuple[int | None, int | str | None]:
+    """(run_id, ack index) of a refused message, as far as its JSON gives them."""
+    def whole(value: Any, low: int, high: int) -> int | None:
+        valid = isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
+        return value if valid else None
+
+    run_id = whole(data.get("run_id"), 1, INT64_MAX)
+    index: int | str | None = {"run_started": "started", "run_finished": "finished"}.get(
+        str(data.get("type")))
+    if data.get("type") == "step":
+        index = whole(data.get("index"), 0, 100_000)
+    return run_id, index
 
 
 def parse_agent_message(frame: str | bytes) -> Hello | Status | RunStarted | StepMessage | \

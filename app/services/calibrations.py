@@ -13,6 +13,7 @@ from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
 from app.calibration.engine import calibrate_run
+from app.calibration.stimulus import STIMULUS_KIND
 from app.models import Calibration, CalibrationReview, Device, Run, utcnow
 from app.services import Conflict, Invalid, NotFound, audit, devices, verification
 from app.services import runs as runs_service
@@ -76,10 +77,21 @@ def analyse_finished_run(session: Session, run: Run) -> list[Calibration]:
     if run.profile_snapshot["stimulus"] in NO_FIT_STIMULI:
         return []
     try:
-        return _store(session, run, "robust", None, "server")
+        stored = _store(session, run, "robust", None, "server")
     except Invalid as exc:
         run.reason = f"analysis failed: {exc.message}"
         return []
+    if not stored:
+        run.reason = _why_none(run)
+    return stored
+
+
+def _why_none(run: Run) -> str:
+    stimulus = run.profile_snapshot["stimulus"]
+    kinds = sorted({c["kind"] for c in (run.header or {}).get("channels", [])})
+    return (f"no calibration: a {stimulus} run calibrates its "
+            f"{STIMULUS_KIND.get(stimulus, '?')} channels, and its header names none "
+            f"(kinds: {', '.join(kinds) or 'none'})")
 
 
 def reanalyse(session: Session, run_id: int, method: str, threshold: float | None,
@@ -94,6 +106,8 @@ def reanalyse(session: Session, run_id: int, method: str, threshold: float | Non
         raise Conflict(f"run {run_id} is an {run.profile_snapshot['stimulus']} validation run; "
                        "it has no calibration to fit")
     stored = _store(session, run, method, threshold, user)
+    if not stored:
+        raise Conflict(f"run {run_id}: {_why_none(run)}")
     audit.record(session, user, "reanalyse", f"run:{run_id}",
                  {"method": method, "threshold": threshold,
                   "calibration_ids": [c.id for c in stored]})

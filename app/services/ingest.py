@@ -1,20 +1,35 @@
-"""What an agent sends, stored: one transaction per wire message, committed before the ack.
+"""What an agent sends, checked against the run it claims, stored: one transaction per wire
+message, committed before the ack.
 
 Glue between the protocol's messages (app/contracts/protocol.py) and the run services: sync
-functions for a worker thread, each opening its own session. A station may only write to its own
-runs. A `ServiceError` means the message was refused as it stands (resending it will not help);
-`StationRevoked` that the station may no longer write at all; a SQLAlchemyError or OSError is a
-storage failure that a later resend may get past.
+functions for a worker thread, each opening its own session. One rule: what is stored never
+contradicts the run. A message is `Refused` (with a stable code, ERROR_CODES) when it names a
+run that is not the station's, or one the server refused to start; when its header does not
+follow the schema (app/contracts/header.py) or contradicts the run; when a step comes before the
+run's run_started, lies outside the plan, or its samples disagree with their counts or go back
+in time; and when it changes what is stored (a header once taken, a step). `StationRevoked`
+means the station may no longer write at all; a SQLAlchemyError or OSError is a storage failure
+that a later resend may get past.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+from pydantic import ValidationError
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.contracts.protocol import Reliable, RunFinished, RunStarted, StepMessage
-from app.services import Conflict, runs, stations
+from app.contracts import header as headers
+from app.contracts.protocol import (
+    ERROR_CODES,
+    Reliable,
+    RunFinished,
+    RunStarted,
+    StepMessage,
+)
+from app.models import Run, Step
+from app.services import Conflict, Invalid, NotFound, ServiceError, runs, stations
 
 
 def authenticate(session_factory: sessionmaker[Session], token: str) -> str | None:
@@ -26,17 +41,106 @@ def authenticate(session_factory: sessionmaker[Session], token: str) -> str | No
     return name
 
 
+class Refused(ServiceError):
+    """The message is refused as it stands; `code` is its ERROR_CODES entry."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code, self.retryable = code, ERROR_CODES[code]
+
+
 class StationRevoked(Exception):
     """The connection's station was revoked after its hello (e.g. by `wimucal station revoke`
     in another process): the connection must end, as a hello with its token would."""
 
 
-def _check_owner(session: Session, station_name: str, run_id: int) -> None:
-    owner = runs.get_run(session, run_id).station
+def _owned_run(session: Session, station_name: str, run_id: int) -> Run:
+    try:
+        run = runs.get_run(session, run_id)
+    except NotFound as exc:
+        raise Refused("unknown_run", exc.message) from None
+    owner = run.station
     if owner.name != station_name:
-        raise Conflict(f"run {run_id} belongs to station {owner.name!r}, not {station_name!r}")
+        raise Refused("foreign_run", f"run {run_id} belongs to station {owner.name!r}, "
+                                     f"not {station_name!r}")
     if owner.revoked:
         raise StationRevoked(f"station {station_name!r} is revoked")
+    if runs.refused_at_start(run):
+        raise Refused("run_not_started", f"run {run_id} was never started by the server "
+                                         f"({run.reason}); nothing of it is stored")
+    return run
+
+
+def _checked_header(run: Run, header: dict[str, Any]) -> headers.RunHeader:
+    try:
+        parsed = headers.parse_header(header)
+    except headers.HeaderError as exc:
+        raise Refused("bad_header", str(exc)) from None
+    try:
+        headers.check_against_run(
+            parsed, run_id=run.id, device_serial=run.device.serial, station=run.station.name,
+            orientation=run.orientation, stimulus=run.profile_snapshot["stimulus"],
+            profile=run.profile_name, planned_steps=len(run.profile_snapshot["steps"]))
+    except headers.HeaderError as exc:
+        raise Refused("header_mismatch", str(exc)) from None
+    if run.header is not None:
+        try:
+            headers.check_final(header, run.header)
+        except headers.HeaderError as exc:
+            raise Refused("header_conflict", f"run {run.id} already holds a header: "
+                                             f"{exc}") from None
+    return parsed
+
+
+def _started(run: Run, what: str) -> None:
+    if run.header is None:
+        raise Refused("before_start", f"{what} of run {run.id} before its run_started: "
+                                      "send run_started first (resend this after its ack)")
+
+
+def _check_step(run: Run, message: StepMessage) -> None:
+    _started(run, f"step {message.index}")
+    planned = len(run.profile_snapshot["steps"])
+    if message.index >= planned:
+        raise Refused("outside_plan", f"step index {message.index}: run {run.id}'s profile "
+                                      f"{run.profile_name!r} plans steps 0..{planned - 1}")
+    try:
+        extra = headers.StepExtra.model_validate(message.extra)
+    except ValidationError as exc:
+        raise Refused("bad_step", f"step {message.index} extra: "
+                                  f"{exc.errors()[0]['loc']}: {exc.errors()[0]['msg']}") from None
+    samples = message.samples
+    problem = None
+    if samples.n_samples == 0:
+        problem = "holds no samples (a step without samples is not sent)"
+    elif samples.n_channels != len(run.header["channels"]):  # type: ignore[index]
+        problem = (f"has {samples.n_channels} channels; the run header names "
+                   f"{len(run.header['channels'])}")  # type: ignore[index]
+    elif extra.samples is not None and extra.samples != samples.n_samples:
+        problem = f"declares {extra.samples} samples in extra but carries {samples.n_samples}"
+    else:
+        t_s = samples.arrays()[0]
+        backwards = np.flatnonzero(np.diff(t_s) <= 0)
+        if backwards.size:
+            i = int(backwards[0])
+            problem = (f"time does not increase: t_s[{i + 1}] = {t_s[i + 1]!r} after "
+                       f"t_s[{i}] = {t_s[i]!r}")
+    if problem:
+        raise Refused("bad_step", f"step {message.index} {problem}")
+
+
+def _store_step(session: Session, run: Run, message: StepMessage) -> Step | None:
+    _check_step(run, message)
+    t_s, table_rate_dps, codes = message.samples.arrays()
+    try:
+        return runs.store_step(session, run.id, index=message.index,
+                               commanded_rate_dps=message.commanded_rate_dps, t_s=t_s,
+                               table_rate_dps=table_rate_dps, codes=codes,
+                               extra=message.extra or None)
+    except Conflict as exc:
+        raise Refused("step_conflict", exc.message) from None
+    except Invalid as exc:
+        raise Refused("bad_step", exc.message) from None
 
 
 @dataclass(frozen=True)
@@ -55,18 +159,19 @@ def store(session_factory: sessionmaker[Session], station_name: str,
     """Store one acknowledged-kind message and commit."""
     summary = None
     with session_factory() as session:
-        _check_owner(session, station_name, message.run_id)
+        run = _owned_run(session, station_name, message.run_id)
         if isinstance(message, RunStarted):
-            changed = runs.get_run(session, message.run_id).header is None
-            runs.mark_started(session, message.run_id, message.header)
+            _checked_header(run, message.header)
+            changed = run.header is None
+            if changed:
+                runs.mark_started(session, message.run_id, message.header)
         elif isinstance(message, StepMessage):
-            t_s, table_rate_dps, codes = message.samples.arrays()
-            step = runs.store_step(session, message.run_id, index=message.index,
-                                   commanded_rate_dps=message.commanded_rate_dps, t_s=t_s,
-                                   table_rate_dps=table_rate_dps, codes=codes,
-                                   extra=message.extra or None)
+            step = _store_step(session, run, message)
             changed, summary = step is not None, step.summary if step is not None else None
         elif isinstance(message, RunFinished):
+            _started(run, "run_finished")
+            if message.header is not None:
+                _checked_header(run, message.header)
             changed = runs.report_finished(session, message.run_id, station_name=station_name,
                                            outcome=message.outcome,
                                            reason=message.reason or None,

@@ -9,7 +9,7 @@ from __future__ import annotations
 from sqlalchemy.orm import Session
 
 from app.contracts.protocol import Start
-from app.models import RUN_FINISHED, Run, utcnow
+from app.models import RUN_FINISHED, Run
 from app.services import Conflict, audit, runs
 from app.services.station_hub import StationBusy, StationHub, StationOffline
 
@@ -25,8 +25,7 @@ async def start_on_station(session: Session, hub: StationHub, run: Run) -> Run:
     try:
         await hub.start_run(run.station.name, start_command(run))
     except (StationOffline, StationBusy) as exc:
-        run.status, run.finished_at = "error", utcnow()
-        run.reason = f"not started: {exc}"
+        runs.mark_not_started(run, str(exc))
         session.commit()
         raise Conflict(f"run {run.id} not started: {exc}") from None
     return run

@@ -37,6 +37,8 @@ from app.services import (
 from app.services import samples as samples_codec
 
 FINISH_OUTCOMES = RUN_FINISHED
+# The reason of a run the server could not hand to its station (app/services/run_control.py).
+NOT_STARTED = "not started: "
 
 
 def create_run(session: Session, *, station_name: str, device_serial: str, profile_name: str,
@@ -78,6 +80,17 @@ def get_run(session: Session, run_id: int) -> Run:
     if run is None:
         raise NotFound(f"no run with id {run_id}")
     return run
+
+
+def mark_not_started(run: Run, why: str) -> None:
+    """The station could not take the run (offline, busy): it ends here, never started."""
+    run.status, run.finished_at, run.reason = "error", utcnow(), f"{NOT_STARTED}{why}"
+
+
+def refused_at_start(run: Run) -> bool:
+    """Whether the server refused to start this run, so nothing of a station's is its own."""
+    return (run.status == "error" and run.started_at is None and run.header is None
+            and (run.reason or "").startswith(NOT_STARTED))
 
 
 def list_runs(session: Session, *, status: str | None, station_name: str | None,
@@ -134,9 +147,9 @@ def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps:
     digest = samples_codec.content_sha256(commanded_rate_dps, data)
     existing = session.scalar(select(Step).where(Step.run_id == run_id, Step.index == index))
     if existing is not None:
-        if existing.content_sha256 != digest:
-            raise Conflict(f"run {run_id} step {index} is already stored with different "
-                           "samples; a step is stored once and never replaced")
+        if existing.content_sha256 != digest or (existing.extra or None) != (extra or None):
+            raise Conflict(f"run {run_id} step {index} is already stored with a different "
+                           "payload; a step is stored once and never replaced")
         return None
     if run.status == "completed":  # kept, but version 1 of the calibrations was fitted without it
         audit.record(session, run.station.name, "station-report", f"run:{run_id}",

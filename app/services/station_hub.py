@@ -43,13 +43,13 @@ from app.contracts.protocol import (
     ProtocolError,
     RunFinished,
     RunStarted,
-    ServerError,
     Start,
     Status,
     StepMessage,
     Welcome,
     ack_subject,
     parse_agent_message,
+    refusal,
 )
 from app.services import ServiceError, ingest
 
@@ -187,7 +187,7 @@ class StationHub:
             return
         async with connection.send_lock:  # no frame of another task lands after the close
             connection.closed = True
-            await self._refuse(connection.websocket, CLOSE_BAD_TOKEN, reason)
+            await self._refuse(connection.websocket, CLOSE_BAD_TOKEN, reason, "bad_token")
         self._publish_online(station_name, False)
         log.info("station %s dropped: %s", station_name, reason)
 
@@ -212,9 +212,9 @@ class StationHub:
                 del self._connections[connection.station]
                 self._publish_online(connection.station, False)
 
-    async def _refuse(self, websocket: WebSocket, code: int, reason: str) -> None:
+    async def _refuse(self, websocket: WebSocket, code: int, reason: str, error: str) -> None:
         try:
-            await websocket.send_text(ServerError(message=reason).to_json())
+            await websocket.send_text(refusal(error, reason).to_json())
             await websocket.close(code, reason[:120])
         except (WebSocketDisconnect, RuntimeError, OSError):
             pass
@@ -224,40 +224,43 @@ class StationHub:
             frame = await asyncio.wait_for(websocket.receive(), self.hello_timeout_s)
         except TimeoutError:
             await self._refuse(websocket, CLOSE_BAD_HELLO,
-                               f"no hello within {self.hello_timeout_s:g} s")
+                               f"no hello within {self.hello_timeout_s:g} s", "bad_hello")
             return None
         if frame["type"] == "websocket.disconnect":
             return None
         try:
             hello = parse_agent_message(frame.get("text") or frame.get("bytes") or b"")
         except ProtocolError as exc:
-            await self._refuse(websocket, CLOSE_BAD_HELLO, f"expected a hello: {exc}")
+            await self._refuse(websocket, CLOSE_BAD_HELLO, f"expected a hello: {exc}",
+                               "bad_hello")
             return None
         if not isinstance(hello, Hello):
             await self._refuse(websocket, CLOSE_BAD_HELLO,
-                               f"expected a hello first, got {hello.type!r}")
+                               f"expected a hello first, got {hello.type!r}", "bad_hello")
             return None
         if hello.protocol_version != PROTOCOL_VERSION:
             await self._refuse(websocket, CLOSE_BAD_VERSION,
                                f"protocol version {hello.protocol_version} is not spoken here; "
-                               f"this server speaks {PROTOCOL_VERSION}")
+                               f"this server speaks {PROTOCOL_VERSION}", "bad_version")
             return None
         station = await anyio.to_thread.run_sync(ingest.authenticate, self.session_factory,
                                                  hello.token)
         if station is None:
-            await self._refuse(websocket, CLOSE_BAD_TOKEN, "unknown or revoked station token")
+            await self._refuse(websocket, CLOSE_BAD_TOKEN, "unknown or revoked station token",
+                               "bad_token")
             return None
         if hello.station_name not in (None, station):
             await self._refuse(websocket, CLOSE_BAD_TOKEN,
                                f"this token belongs to station {station!r}, "
-                               f"not {hello.station_name!r}")
+                               f"not {hello.station_name!r}", "bad_token")
             return None
         previous = self._connections.get(station)
         connection = _Connection(station, websocket, active_run_id=hello.active_run_id)
         self._connections[station] = connection
         if previous is not None:
             await self._refuse(previous.websocket, CLOSE_REPLACED,
-                               "another connection authenticated with this station's token")
+                               "another connection authenticated with this station's token",
+                               "replaced")
         await connection.send(Welcome(station=station))
         if hello.active_run_id is not None:
             self._run_live(hello.active_run_id, station)
@@ -270,7 +273,7 @@ class StationHub:
         try:
             message = parse_agent_message(frame if frame is not None else b"")
         except ProtocolError as exc:
-            await connection.send(ServerError(message=f"refused: {exc}"))
+            await connection.send(refusal(exc.code, f"refused: {exc}", exc.run_id, exc.index))
             return True
         if isinstance(message, Status):
             self._on_status(connection, message)
@@ -279,8 +282,8 @@ class StationHub:
         elif isinstance(message, AgentError):
             log.warning("station %s reports: %s", connection.station, message.message)
         else:
-            await connection.send(ServerError(message="refused: a hello is only the first "
-                                                      "message of a connection"))
+            await connection.send(refusal("unexpected_hello", "refused: a hello is only the "
+                                                              "first message of a connection"))
         return True
 
     async def _store(self, connection: _Connection,
@@ -290,8 +293,10 @@ class StationHub:
             stored = await anyio.to_thread.run_sync(ingest.store, self.session_factory,
                                                     connection.station, message)
         except ServiceError as exc:
-            await connection.send(ServerError(
-                message=f"run {message.run_id} {message.type} {subject}: refused: {exc.message}"))
+            await connection.send(refusal(
+                getattr(exc, "code", "refused"),
+                f"run {message.run_id} {message.type} {subject}: refused: {exc.message}",
+                message.run_id, subject))
             return True
         except ingest.StationRevoked:
             await self.drop_station(connection.station)
@@ -302,7 +307,8 @@ class StationHub:
             log.exception("storing run %s %s %s from station %s failed", message.run_id,
                           message.type, subject, connection.station)
             await self._refuse(connection.websocket, CLOSE_STORAGE_FAILED,
-                               f"storage failed ({exc.__class__.__name__}); resend later")
+                               f"storage failed ({exc.__class__.__name__}); resend later",
+                               "storage_failed")
             return False
         except Exception as exc:  # noqa: BLE001 - a fault of ours with this message
             # Resending the same message would fail the same way; closing would block every
@@ -310,9 +316,9 @@ class StationHub:
             # a person) and go on with the rest.
             log.exception("run %s %s %s from station %s could not be handled", message.run_id,
                           message.type, subject, connection.station)
-            await connection.send(ServerError(
-                message=f"run {message.run_id} {message.type} {subject}: refused: "
-                        f"{exc.__class__.__name__}: {exc}"))
+            await connection.send(refusal(
+                "internal", f"run {message.run_id} {message.type} {subject}: refused: "
+                            f"{exc.__class__.__name__}: {exc}", message.run_id, subject))
             return True
         await connection.send(Ack(run_id=message.run_id, index=subject))
         if stored.changed:

@@ -76,8 +76,10 @@ def test_store_step_is_idempotent_and_refuses_a_different_payload(session, stati
     runs.mark_started(session, run.id, quick_header("WIMU-1"))
     assert runs.store_step(session, run.id, **quick_step(0)) is not None
     assert runs.store_step(session, run.id, **quick_step(0)) is None
-    with pytest.raises(Conflict, match="different samples"):
+    with pytest.raises(Conflict, match="different payload"):
         runs.store_step(session, run.id, **quick_step(0, seed=1))
+    with pytest.raises(Conflict, match="different payload"):  # the same samples, other extra
+        runs.store_step(session, run.id, **quick_step(0), extra={"file": "other.csv"})
     session.commit()
     _, samples, names = runs.step_samples(session, run.id, 0)
     np.testing.assert_array_equal(samples.codes, quick_step(0)["codes"])

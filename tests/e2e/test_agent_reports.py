@@ -106,7 +106,8 @@ def test_a_run_aborted_while_the_station_was_offline_still_takes_its_report(
 
 def _closed(ws) -> ConnectionClosed:
     error = json.loads(ws.recv(timeout=RECEIVE_TIMEOUT_S))
-    assert error == {"type": "error", "message": "station revoked"}
+    assert error == {"type": "error", "code": "bad_token", "retryable": False,
+                     "message": "station revoked", "run_id": None, "index": None}
     with pytest.raises(ConnectionClosed) as closed:
         ws.recv(timeout=RECEIVE_TIMEOUT_S)
     return closed.value
