@@ -296,6 +296,12 @@ class StationAgent:
                    codes, entry: dict) -> None:
         """Spool one step, its run.json `entry`'s other fields as `extra`, and ledger it."""
         extra = {k: v for k, v in entry.items() if k not in ("index", "commanded_rate_dps")}
+        if len(t_s) == 0:
+            # A step closed before any sample was accepted (an e-stop at its start, say): the
+            # server refuses an empty step for good, so it stays in the run directory only.
+            log.info("run %s step %s holds no samples; kept on disk, not sent", run_id, index)
+            self._record_reported(run_id, index)
+            return
         self.link.send(StepMessage(
             run_id=run_id, index=index, commanded_rate_dps=commanded_rate_dps,
             samples=Samples.from_arrays(t_s, table_rate_dps, codes), extra=extra))

@@ -129,10 +129,11 @@ def _run_dir(agent: AgentProcess, run_id: int) -> Path:
 
 
 def _assert_all_landed(api, run_id: int, agent: AgentProcess) -> dict:
-    """Steps captured = steps stored, none twice, nothing left to send; the final run."""
+    """Steps captured with samples = steps stored (an empty step is never sent), none twice,
+    nothing left to send; the final run."""
     wait_until(lambda: agent.spool_files() == [], 60, f"the spool of {agent.data_dir} to empty")
     run = _run(api, run_id)
-    captured = run_dir_steps(_run_dir(agent, run_id))
+    captured = [(i, n) for i, n in run_dir_steps(_run_dir(agent, run_id)) if n > 0]
     assert stored_steps(run) == captured, (run["steps"], captured)
     assert len({index for index, _ in captured}) == len(captured)
     return run
