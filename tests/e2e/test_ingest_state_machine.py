@@ -12,14 +12,19 @@ from __future__ import annotations
 import itertools
 import json
 
-import numpy as np
 from hypothesis import HealthCheck, Phase, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 from sqlalchemy import select
 
-from app.contracts.protocol import PROTOCOL_VERSION, Hello, RunFinished, RunStarted, Samples, \
-    StepMessage
+from app.contracts.protocol import (
+    PROTOCOL_VERSION,
+    Hello,
+    RunFinished,
+    RunStarted,
+    Samples,
+    StepMessage,
+)
 from app.models import Run, Step
 from app.services import profiles, runs, stations
 from tests.fixtures.run_data import quick_header, quick_step
