@@ -208,7 +208,9 @@ class Status(_Message):
 class RunStarted(_Message):
     type: Literal["run_started"] = "run_started"
     run_id: RunId
-    header: dict[str, Any]              # the run.json header as the capture wrote it
+    # The run.json header as the capture wrote it; the server checks it against
+    # docs/schemas/run_header.json (app/contracts/header.py) and the run.
+    header: dict[str, Any] = Field(description="the run.json header (run_header.json)")
 
 
 class StepMessage(_Message):
@@ -226,7 +228,10 @@ class RunFinished(_Message):
     outcome: Literal["completed", "aborted", "error"]
     reason: Text = ""
     steps_total: int = Field(ge=0)       # steps the agent captured and sent
-    header: dict[str, Any] | None = None  # the final run.json header (outcome, packet counts)
+    # The final run.json header (outcome, packet counts): only header.FINAL_FIELDS may differ
+    # from the run_started header.
+    header: dict[str, Any] | None = Field(None, description="the final run.json header "
+                                                            "(run_header.json)")
 
 
 class AgentError(_Message):
