@@ -28,6 +28,7 @@ from app.contracts.protocol import (
     Welcome,
     ack_subject,
     parse_agent_message,
+    refusal,
 )
 
 WAIT_S = 10.0
@@ -48,6 +49,7 @@ class Peer:
         self.hellos: list[Hello] = []
         self.received: list = []        # every message after the hello, in arrival order
         self.acking = True
+        self.refusals: dict[tuple, str] = {}  # (run_id, ack index) -> error code to answer
         self.refuse_code: int | None = None
         self.connections: list[ServerConnection] = []
         self._server = serve(self._handle, "127.0.0.1", port)
@@ -71,7 +73,12 @@ class Peer:
             for frame in ws:
                 message = parse_agent_message(frame)
                 self.received.append(message)
-                if self.acking and not isinstance(message, Status):
+                if isinstance(message, Status):
+                    continue
+                key = (message.run_id, ack_subject(message))
+                if key in self.refusals:
+                    ws.send(refusal(self.refusals[key], "refused by the peer", *key).to_json())
+                elif self.acking:
                     ws.send(Ack(run_id=message.run_id, index=ack_subject(message)).to_json())
         except ConnectionClosed:
             pass
@@ -224,3 +231,37 @@ def test_commands_reach_the_station(peer, make_link):
     start = Start(run_id=3, profile="quick", device_serial="WIMU-1")
     peer.connections[0].send(start.to_json())
     wait_until(lambda: commands == [start])
+
+
+def test_a_message_refused_for_good_is_set_aside_and_a_retryable_one_is_resent(
+        peer, make_link, tmp_path):
+    peer.refusals = {(7, 1): "step_conflict", (7, 2): "before_start"}
+    link = make_link(peer.url)
+    assert link.online.wait(WAIT_S)
+    messages = _run_messages(3)
+    for message in messages:
+        link.send(message)
+    wait_until(lambda: len(peer.received) == 5)
+    wait_until(lambda: not link.spool.holds(7, 1))
+    assert link.spool.holds(7, 2) and len(link.spool) == 1
+    spool_dir = tmp_path / "spool"
+    refused = sorted(spool_dir.glob("*.refused"))
+    assert len(refused) == 1 and parse_agent_message(refused[0].read_text()).index == 1
+    assert "refused by the peer" in refused[0].with_suffix(".reason").read_text()
+    peer.refusals = {}
+    peer.drop_all()
+    wait_until(lambda: len(link.spool) == 0)
+    assert peer.reliable()[5:] == [("step", 7, 2)]  # the retryable one only, once more
+    # A restarted agent does not pick the refused message up again.
+    assert len(Spool(spool_dir)) == 0 and sorted(spool_dir.glob("*.refused")) == refused
+
+
+def test_a_refused_header_sets_the_whole_run_aside(peer, make_link, tmp_path):
+    peer.acking = False
+    peer.refusals = {(7, "started"): "bad_header"}
+    held = Spool(tmp_path / "spool")  # all held before the link connects: no race with puts
+    for message in _run_messages(2):
+        held.put(message)
+    link = make_link(peer.url)
+    wait_until(lambda: len(link.spool) == 0)
+    assert len(list((tmp_path / "spool").glob("*.refused"))) == 4
