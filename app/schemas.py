@@ -129,12 +129,19 @@ class RunPublic(OrmModel):
     kind: RunKind
     status: RunStatus
     reason: str | None
+    abort_reason: str | None = Field(None, description="The operator's, if one aborted it.")
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
     software_version: str | None
     packets_accepted: int | None
     packets_rejected: int | None
+
+
+class RunAborting(RunPublic):
+    leads_to: Literal["aborted"] = Field(
+        "aborted", description="The status the abort leads to: `status` is still running "
+        "(202) until the station confirms, already aborted (200) if it was offline.")
 
 
 class RunDetail(RunPublic):

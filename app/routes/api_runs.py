@@ -1,7 +1,7 @@
 """Runs and their steps: list, detail, start on a station, abort, raw samples download."""
 from __future__ import annotations
 
-from fastapi import APIRouter, Query, Request, status
+from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.responses import PlainTextResponse
 
 from app.auth import access
@@ -9,7 +9,16 @@ from app.contracts.rundir import format_step_csv
 from app.deps import HubDep, OperatorUser, Reader, SessionDep
 from app.routes.api_errors import Responses
 from app.routes.api_params import Offset, RecordId, StepIndex
-from app.schemas import Message, RunAbort, RunCreate, RunDetail, RunPublic, RunStatus, StepPublic
+from app.schemas import (
+    Message,
+    RunAbort,
+    RunAborting,
+    RunCreate,
+    RunDetail,
+    RunPublic,
+    RunStatus,
+    StepPublic,
+)
 from app.services import run_control, runs
 
 router = APIRouter(prefix="/runs", tags=["runs"])
@@ -53,13 +62,19 @@ def read_run(session: SessionDep, _reader: Reader, run_id: RecordId):
     return runs.get_run(session, run_id)
 
 
-@router.post("/{run_id}/abort", response_model=RunPublic, responses={
-    **NOT_FOUND, 409: {"model": Message, "description": "The run already finished."}})
+@router.post("/{run_id}/abort", response_model=RunAborting, status_code=202, responses={
+    **NOT_FOUND, 200: {"model": RunAborting, "description": "The station was offline: the "
+                                                            "run is aborted here."},
+    409: {"model": Message, "description": "The run already finished."}})
 async def abort_run(session: SessionDep, hub: HubDep, user: OperatorUser, run_id: RecordId,
-                    body: RunAbort | None = None):
-    """Ask the station to stop the run; the run becomes aborted when the agent confirms."""
+                    response: Response, body: RunAbort | None = None):
+    """Ask the station to stop the run; the run becomes aborted when the agent confirms
+    (202, `status` running, `leads_to` aborted), or at once if the station is offline (200)."""
     reason = (body or RunAbort()).reason
-    return await run_control.abort(session, hub, run_id, reason, actor=user.username)
+    run = await run_control.abort(session, hub, run_id, reason, actor=user.username)
+    if run.status == "aborted":
+        response.status_code = 200
+    return RunAborting.model_validate(run)
 
 
 @router.get("/{run_id}/steps", response_model=list[StepPublic], responses=NOT_FOUND)

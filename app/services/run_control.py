@@ -38,6 +38,7 @@ async def abort(session: Session, hub: StationHub, run_id: int, reason: str, act
     if run.status in RUN_FINISHED:
         raise Conflict(f"run {run_id} is already {run.status}")
     audit.record(session, actor, "abort", f"run:{run_id}", {"reason": reason})
+    run.abort_reason = reason
     try:
         await hub.abort_run(run.station.name, run.id, reason)
     except StationOffline as exc:

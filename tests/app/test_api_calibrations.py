@@ -1,6 +1,8 @@
 """Devices, calibrations and review through the REST API, as a logged-in QA reviewer."""
 from __future__ import annotations
 
+from datetime import datetime, timedelta
+
 import pytest
 
 from tests.fixtures.run_data import SENSITIVITY_LSB_PER_DPS
@@ -35,7 +37,8 @@ def test_per_channel_values_need_an_approval(client_as, completed_run):
     current = client.get("/api/v1/devices/WIMU-8/channel-values").json()
     assert current["model_direction"].startswith("raw_to_physical")
     [channel] = current["channels"]
-    assert channel["channel"] == "gyro_z_440" and channel["approved_at"]
+    assert channel["channel"] == "gyro_z_440"
+    assert datetime.fromisoformat(channel["approved_at"]).utcoffset() == timedelta(0)
     assert channel["sensitivity"] == pytest.approx(SENSITIVITY_LSB_PER_DPS, rel=1e-2)
 
 

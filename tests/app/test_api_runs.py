@@ -97,9 +97,13 @@ def test_abort_reaches_the_station(client_as, token):
         run = client.post("/api/v1/runs", json=BODY).json()
         json.loads(agent.receive_text())  # start
         response = client.post(f"/api/v1/runs/{run['id']}/abort", json={"reason": "jammed"})
-        assert response.status_code == 200
+        # Asked, not yet done: the answer says where it leads, and keeps the operator's reason.
+        assert response.status_code == 202
+        assert (response.json()["status"], response.json()["leads_to"],
+                response.json()["abort_reason"]) == ("queued", "aborted", "jammed")
         assert json.loads(agent.receive_text()) == {"type": "abort", "run_id": run["id"],
                                                     "reason": "jammed"}
+        assert client.get(f"/api/v1/runs/{run['id']}").json()["abort_reason"] == "jammed"
     finally:
         ws.__exit__(None, None, None)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+from datetime import datetime, timedelta
 
 import pytest
 
@@ -48,6 +49,8 @@ def test_paging_never_misses_or_repeats_and_late_approvals_appear(client_as, pul
     assert [r["calibration_id"] for r in records] == ids
     assert records[0]["device_serial"] == "WIMU-1" and records[0]["event"] == "approved"
     assert set(records[0]) == set(export.FIELDS) and records[0]["reviewer"] == "qa"
+    for field in ("reviewed_at", "calibrated_at", "run_created_at"):  # with offset, both DBs
+        assert datetime.fromisoformat(records[0][field]).utcoffset() == timedelta(0), field
     assert _pull_all(puller, cursor, limit=2) == ([], cursor)  # nothing new, cursor kept
     second = completed_run("wimu-2", seed=4)
     late = _approve(qa, second)

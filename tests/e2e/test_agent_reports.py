@@ -77,7 +77,8 @@ def test_a_run_aborted_while_the_station_was_offline_still_takes_its_report(
     with _admin(live_server, admin_login) as admin:  # admins may do what operators may
         aborted = admin.post(f"/api/v1/runs/{run_id}/abort", json={"reason": "lunch"})
         assert aborted.status_code == 200, aborted.text
-        assert aborted.json()["status"] == "aborted"
+        assert (aborted.json()["status"], aborted.json()["leads_to"],
+                aborted.json()["abort_reason"]) == ("aborted", "aborted", "lunch")
     header = quick_header(SERIAL)  # packets: 1200 accepted, 3 rejected
     started = RunStarted(run_id=run_id, header={k: v for k, v in header.items()
                                                  if k != "packets"})
