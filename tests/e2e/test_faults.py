@@ -390,8 +390,15 @@ def test_a_step_with_no_accepted_samples_is_acked_or_refused_never_a_storage_fai
         assert parse_server_message(ws.receive_text()) == Ack(run_id=run_id, index="started")
         ws.send_text(StepMessage(run_id=run_id, index=0, commanded_rate_dps=0.0,
                                  samples=empty).to_json())
-        # Stored, as it stands: the engine leaves an empty step out with a reason.
-        assert parse_server_message(ws.receive_text()) == Ack(run_id=run_id, index=0)
+        # Refused for good (issue 15: no zero-sample step is stored), named, and the link
+        # goes on: our agent never sends one, another agent sets it aside.
+        error = parse_server_message(ws.receive_text())
+        assert (error.type, error.code, error.retryable, error.run_id, error.index) == (
+            "error", "bad_step", False, run_id, 0)
+        ws.send_text(StepMessage(run_id=run_id, index=1, commanded_rate_dps=0.0,
+                                 samples=Samples.from_arrays(
+                                     np.arange(3.0), np.zeros(3),
+                                     np.zeros((3, 13), dtype=np.int16))).to_json())
+        assert parse_server_message(ws.receive_text()) == Ack(run_id=run_id, index=1)
     with app.state.session_factory() as session:
-        step, = runs.get_run(session, run_id).steps
-        assert (step.index, step.n_samples) == (0, 0)
+        assert [s.index for s in runs.get_run(session, run_id).steps] == [1]
