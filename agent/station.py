@@ -135,8 +135,14 @@ class StationAgent:
             log.warning("run %s was left unreported by a previous agent: reporting it %s%s",
                         run_id, header["outcome"],
                         f": {header['reason']}" if header.get("reason") else "")
+            if "started" not in self._reported(run_id) and not self.link.spool.holds(run_id,
+                                                                                   "started"):
+                # Killed before run_started reached the spool: the server stores no step
+                # before it (docs/agent-protocol.md), so it goes first, from run.json.
+                self.link.send(RunStarted(run_id=run_id, header=header))
+                self._record_reported(run_id, "started")
             self._send_unspooled_steps(run_id, run_dir, header)
-            # The header travels with the end: the server takes it if run_started never came.
+            # The header travels with the end too: the final one, with the packet counts.
             self._report_finished(run_id, header["outcome"], header.get("reason") or "",
                                   len(header.get("steps", [])), header)
 

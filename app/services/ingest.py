@@ -169,8 +169,9 @@ def store(session_factory: sessionmaker[Session], station_name: str,
             step = _store_step(session, run, message)
             changed, summary = step is not None, step.summary if step is not None else None
         elif isinstance(message, RunFinished):
-            _started(run, "run_finished")
-            if message.header is not None:
+            if message.header is None:
+                _started(run, "run_finished")
+            else:  # a run_started that never came: this header becomes the run's
                 _checked_header(run, message.header)
             changed = runs.report_finished(session, message.run_id, station_name=station_name,
                                            outcome=message.outcome,

@@ -26,14 +26,15 @@ def peer():
     p.stop()
 
 
-def _killed_mid_capture(data_dir):
-    """Run 7 capturing: steps 0 and 1 on disk, only step 0 spooled (and acked since)."""
+def _killed_mid_capture(data_dir, ledger: str = "started\n0\n"):
+    """Run 7 capturing: steps 0 and 1 on disk, run_started and step 0 spooled (and acked
+    since), as the ledger says."""
     writer = RunDirWriter(data_dir / "runs" / "run-7", HEADER)
     for index in (0, 1):
         writer.write_step(index, 10.0 * index, np.arange(3.0), np.full(3, 10.0 * index),
                           np.full((3, 1), index), samples=3)
     (data_dir / "reported").mkdir(parents=True)
-    (data_dir / "reported" / "run-7").write_text("0\n")
+    (data_dir / "reported" / "run-7").write_text(ledger)
 
 
 def _agent(peer, data_dir) -> StationAgent:
@@ -70,3 +71,17 @@ def test_a_run_left_capturing_is_ended_once_with_its_unspooled_step(peer, tmp_pa
     finally:
         again.stop()
     assert len(peer.received) == 2 and len(peer.hellos) == 2 and peer.hellos[1].pending == []
+
+
+def test_a_run_killed_before_its_run_started_was_spooled_sends_it_first(peer, tmp_path):
+    # The server stores no step before its run's run_started (docs/agent-protocol.md).
+    _killed_mid_capture(tmp_path, ledger="")
+    agent = _agent(peer, tmp_path)
+    agent.start()
+    try:
+        wait_until(lambda: len(agent.link.spool) == 0 and len(peer.received) == 4)
+    finally:
+        agent.stop()
+    assert [(m.type, getattr(m, "index", None)) for m in peer.received] == [
+        ("run_started", None), ("step", 0), ("step", 1), ("run_finished", None)]
+    assert peer.received[0].header["device_serial"] == "A"
