@@ -76,6 +76,20 @@ def test_a_step_before_run_started_is_refused_until_it_is_stored(client, app):
                                                             "index": 0}
 
 
+def test_a_run_finished_with_a_header_gives_a_header_less_run_its_header(client, app):
+    token = _station(app)
+    run_id = _queued_run(app)
+    final = {**quick_header(SERIAL), "outcome": "error", "reason": "agent restarted"}
+    with _agent(client, token) as (session, _):
+        bad = {**final, "device_serial": "OTHER"}
+        _refused(_send(session, RunFinished(run_id=run_id, outcome="error", steps_total=0,
+                                            header=bad)), "header_mismatch", run_id, "finished")
+        assert _send(session, RunFinished(run_id=run_id, outcome="error", steps_total=0,
+                                          header=final))["type"] == "ack"
+    with app.state.session_factory() as db:
+        assert db.get(Run, run_id).header == final
+
+
 def test_a_run_the_server_refused_to_start_takes_nothing(client_as, app):
     client = client_as("operator")
     token = _station(app)
