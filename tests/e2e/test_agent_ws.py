@@ -164,7 +164,8 @@ def test_start_reaches_the_station_and_a_busy_or_offline_station_is_refused(clie
         busy = client.post("/api/v1/runs", json=body)
         assert busy.status_code == 409 and "busy" in busy.json()["detail"]
         abort = client.post(f"/api/v1/runs/{start.run_id}/abort", json={"reason": "test over"})
-        assert abort.status_code == 200, abort.text
+        assert abort.status_code == 202, abort.text  # asked; the station's report closes it
+        assert abort.json()["leads_to"] == "aborted"
         assert parse_server_message(session.receive_text()).model_dump() == {
             "type": "abort", "run_id": start.run_id, "reason": "test over"}
 
