@@ -135,8 +135,14 @@ class StationAgent:
             log.warning("run %s was left unreported by a previous agent: reporting it %s%s",
                         run_id, header["outcome"],
                         f": {header['reason']}" if header.get("reason") else "")
+            if "started" not in self._reported(run_id) and not self.link.spool.holds(run_id,
+                                                                                   "started"):
+                # Killed before run_started reached the spool: the server stores no step
+                # before it (docs/agent-protocol.md), so it goes first, from run.json.
+                self.link.send(RunStarted(run_id=run_id, header=header))
+                self._record_reported(run_id, "started")
             self._send_unspooled_steps(run_id, run_dir, header)
-            # The header travels with the end: the server takes it if run_started never came.
+            # The header travels with the end too: the final one, with the packet counts.
             self._report_finished(run_id, header["outcome"], header.get("reason") or "",
                                   len(header.get("steps", [])), header)
 
@@ -296,6 +302,12 @@ class StationAgent:
                    codes, entry: dict) -> None:
         """Spool one step, its run.json `entry`'s other fields as `extra`, and ledger it."""
         extra = {k: v for k, v in entry.items() if k not in ("index", "commanded_rate_dps")}
+        if len(t_s) == 0:
+            # A step closed before any sample was accepted (an e-stop at its start, say): the
+            # server refuses an empty step for good, so it stays in the run directory only.
+            log.info("run %s step %s holds no samples; kept on disk, not sent", run_id, index)
+            self._record_reported(run_id, index)
+            return
         self.link.send(StepMessage(
             run_id=run_id, index=index, commanded_rate_dps=commanded_rate_dps,
             samples=Samples.from_arrays(t_s, table_rate_dps, codes), extra=extra))
@@ -315,6 +327,7 @@ class StationAgent:
                          header: dict | None) -> None:
         """Spool the run's end, then record that it is reported, so a restart never ends the
         run a second time."""
-        self.link.send(RunFinished(run_id=run_id, outcome=outcome, reason=reason[:2000],
-                                   steps_total=steps, header=header))
+        self.link.send(RunFinished.model_validate(
+            {"run_id": run_id, "outcome": outcome, "reason": reason[:2000],
+             "steps_total": steps, "header": header}))
         self._record_reported(run_id, "finished")
