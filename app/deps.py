@@ -1,4 +1,5 @@
-"""Dependency aliases for the routes: `SessionDep`, `HubDep`, `SettingsDep`, and who may act.
+"""Dependency aliases for the routes: `SessionDep`, `SessionFactoryDep`, `HubDep`,
+`SettingsDep`, and who may act.
 
 A route takes one line, e.g. `user: OperatorUser` or `reader: Reader`:
 - `CurrentUser`: any logged-in user (session cookie; CSRF token on unsafe methods).
@@ -13,8 +14,9 @@ from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import Depends, Request
+from fastapi.requests import HTTPConnection
 from fastapi.security import APIKeyCookie, HTTPAuthorizationCredentials, HTTPBearer
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from app.auth import access, csrf
 from app.auth.access import Principal
@@ -34,12 +36,19 @@ def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_hub(request: Request) -> StationHub:
-    return request.app.state.hub
+def get_session_factory(connection: HTTPConnection) -> sessionmaker[Session]:
+    """For what outlives the request's own session (a live stream opens sessions as it goes)."""
+    return connection.app.state.session_factory
+
+
+def get_hub(connection: HTTPConnection) -> StationHub:
+    # An HTTPConnection, not a Request: the agents' websocket route takes the hub too.
+    return connection.app.state.hub
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_session_factory)]
 HubDep = Annotated[StationHub, Depends(get_hub)]
 
 session_cookie = APIKeyCookie(

@@ -3,9 +3,11 @@ from __future__ import annotations
 
 from fastapi import APIRouter, WebSocket
 
+from app.deps import HubDep
+
 router = APIRouter()
 
 
 @router.websocket("/agent/ws")
-async def serve_agent(websocket: WebSocket) -> None:
-    await websocket.app.state.hub.serve_agent(websocket)
+async def serve_agent(websocket: WebSocket, hub: HubDep) -> None:
+    await hub.serve_agent(websocket)

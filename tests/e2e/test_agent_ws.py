@@ -35,6 +35,7 @@ from app.contracts.protocol import (
 )
 from app.models import Calibration, Run, Step
 from app.services import profiles, runs, stations
+from app.services.hub_events import HubEvent, RunFinal, RunSnapshot, StepStored
 from tests.fixtures.run_data import QUICK_RATES_DPS, quick_header, quick_step
 
 
@@ -184,7 +185,7 @@ def test_live_feed_gives_a_snapshot_per_step_deltas_and_a_final_event(client, ap
     token = _station(app)
     run_id = _queued_run(app)
     hub = app.state.hub
-    events: list[dict] = []
+    events: list[HubEvent] = []
 
     async def watch():
         async for event in hub.subscribe(run_id=run_id):
@@ -202,20 +203,22 @@ def test_live_feed_gives_a_snapshot_per_step_deltas_and_a_final_event(client, ap
         for _ in range(4):
             session.receive_text()  # the acks
         watcher.result(timeout=10)
-    kinds = [e["type"] for e in events]
+    kinds = [e.type for e in events]
     assert kinds[0] == "snapshot" and kinds[-1] == "final"
     assert kinds.count("step") == 2 and "run_started" in kinds
-    step = next(e for e in events if e["type"] == "step")
-    assert step["n_samples"] == 200 and step["mean_lsb"]["gyro_z_440"] == pytest.approx(
+    step = next(e for e in events if isinstance(e, StepStored))
+    assert step.n_samples == 200 and step.mean_lsb["gyro_z_440"] == pytest.approx(
         np.mean(quick_step(0)["codes"][:, 5]))
-    assert events[-1]["outcome"] == "aborted" and events[-1]["reason"] == "e-stop pressed"
+    final = events[-1]
+    assert isinstance(final, RunFinal)
+    assert final.outcome == "aborted" and final.reason == "e-stop pressed"
 
     async def late():
         return [event async for event in hub.subscribe(run_id=run_id)]
 
     late_events = client.portal.call(late)
-    assert [e["type"] for e in late_events] == ["snapshot", "final"]
-    assert len(late_events[0]["steps"]) == 2
+    assert [e.type for e in late_events] == ["snapshot", "final"]
+    assert isinstance(late_events[0], RunSnapshot) and len(late_events[0].steps) == 2
 
 
 def test_a_run_met_mid_way_is_fed_live_from_its_stored_header(client, app):
@@ -228,7 +231,7 @@ def test_a_run_met_mid_way_is_fed_live_from_its_stored_header(client, app):
         runs.mark_started(session, run_id, quick_header("WIMU-0001"))
         session.commit()
     hub = app.state.hub
-    events: list[dict] = []
+    events: list[HubEvent] = []
 
     async def watch():
         async for event in hub.subscribe(run_id=run_id):
@@ -248,8 +251,8 @@ def test_a_run_met_mid_way_is_fed_live_from_its_stored_header(client, app):
             watcher.result(timeout=10)
     finally:
         watcher.cancel()  # a failed exchange leaves the watcher waiting for a final event
-    steps = [e for e in events if e["type"] == "step"]
-    assert [e["index"] for e in steps] == [0, 1]
-    assert steps[1]["mean_lsb"]["gyro_z_440"] == pytest.approx(
+    steps = [e for e in events if isinstance(e, StepStored)]
+    assert [e.index for e in steps] == [0, 1]
+    assert steps[1].mean_lsb["gyro_z_440"] == pytest.approx(
         np.mean(quick_step(1)["codes"][:, 5]))
-    assert events[-1]["type"] == "final"
+    assert isinstance(events[-1], RunFinal)

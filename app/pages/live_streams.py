@@ -1,0 +1,201 @@
+"""The live pages' streams, built on the station hub's `subscribe` (SSE framing: app/pages/sse.py).
+
+The server pushes HTML fragments (named SSE events swapped by htmx's SSE extension) and, for
+the live charts, small JSON "trace" events that static/js/wimucal.js appends to plotly traces:
+- a run's stream: `status` (lights, table rate, progress, packet counts), `steps` (per-step
+  mean ± std and the response so far), `trace` (one per stored step: its thinned samples for
+  the table-rate and sensor charts, with the step index as event id), and a distinct `final`,
+  after which the stream ends.
+- the dashboard's and the stations' streams: the dashboard's live part or the station cards,
+  re-rendered on any station event, at most every DASHBOARD_MIN_INTERVAL_S.
+A page reloaded, or reconnecting after a server restart, is brought up to date from the
+database and the hub's latest snapshot. Database work and rendering run in worker threads.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import AsyncIterator, Callable
+from typing import Any
+
+import anyio.to_thread
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.requests import Request
+
+from app.models import RUN_FINISHED, Run
+from app.pages import run_view
+from app.pages.sse import KEEP_ALIVE, KEEPALIVE_S, RETRY, STREAM_MAX_S, Subscriptions, sse
+from app.pages.templating import render_fragment
+from app.services import NotFound, runs, stations
+from app.services.hub_events import (
+    RunBegan,
+    RunFinal,
+    RunSnapshot,
+    StationStatus,
+    StepStored,
+)
+from app.services.station_hub import StationHub
+
+DASHBOARD_MIN_INTERVAL_S = 0.5
+
+
+class _RunStream:
+    """Renders one run's fragments; database work runs in a worker thread."""
+
+    def __init__(self, request: Request, hub: StationHub,
+                 session_factory: sessionmaker[Session], run_id: int,
+                 next_trace_step: int) -> None:
+        self.request, self.hub, self.session_factory = request, hub, session_factory
+        self.run_id = run_id
+        # The first step whose samples the browser's charts lack: steps before it
+        # were drawn by the page, or sent on this stream or an earlier one (Last-Event-ID).
+        self.next_trace_step = next_trace_step
+        self.run: Run | None = None
+        self.channels: list[str] = []
+        self.steps_stored = 0
+
+    @property
+    def loaded_run(self) -> Run:
+        """The run, once `load` has read it."""
+        if self.run is None:
+            raise RuntimeError("the run's stream was used before load()")
+        return self.run
+
+    def _online(self) -> bool:
+        return self.loaded_run.station.name in self.hub.online_stations()
+
+    def load(self) -> list[str]:
+        """Read the run from the database: the status and steps fragments as they stand, and
+        the sensor samples of stored steps the browser has not drawn."""
+        with self.session_factory() as session:
+            self.run = run = runs.get_run(session, self.run_id)
+            _ = run.station, run.device  # loaded now: the fragments use them after the session
+            self.channels = run_view.watched_channels(run)
+            rows = run_view.step_rows(run_view.stored_steps(session, self.run_id), self.channels)
+            traces = self._sensor_traces(session, [r.step.index for r in rows])
+        self.steps_stored = len(rows)
+        status = run_view.live_status(self.hub, run)
+        return [self.status_event(status), self._steps_event(rows), *traces]
+
+    def _sensor_traces(self, session: Session, indices: list[int]) -> list[str]:
+        """A `trace` event per step not yet drawn; its id lets a reconnect resume after it."""
+        events = []
+        for index in sorted(i for i in indices if i >= self.next_trace_step):
+            try:
+                points = run_view.trace_points(session, self.run_id, index, self.channels)
+            except NotFound:  # published before this worker's view of the database
+                continue
+            events.append(sse("trace", json.dumps({
+                "live-rate": {"x": points.t_s, "y": {"0": points.rate_dps}},
+                "live-sensor": {"x": points.t_s,
+                                "y": {str(i): v for i, v in points.codes.items()}}}),
+                event_id=str(index)))
+            self.next_trace_step = index + 1
+        return events
+
+    def status_event(self, status: dict[str, Any] | None) -> str:
+        state = run_view.live_state(self.loaded_run, self._online(), status, self.steps_stored)
+        return sse("status", render_fragment("_partials/run_status.html",
+                                             request=self.request, state=state))
+
+    def _steps_event(self, rows: list[run_view.StepRow]) -> str:
+        figure = run_view.response_so_far(rows, self.channels[0] if self.channels else None)
+        return sse("steps", render_fragment("_partials/run_steps.html", request=self.request,
+                                            rows=rows, channels=self.channels,
+                                            response_figure=figure))
+
+    def step_events(self) -> list[str]:
+        with self.session_factory() as session:
+            rows = run_view.step_rows(run_view.stored_steps(session, self.run_id), self.channels)
+            traces = self._sensor_traces(session, [r.step.index for r in rows])
+        self.steps_stored = len(rows)
+        return [self._steps_event(rows), *traces]
+
+    def final_events(self) -> list[str]:
+        events = self.load()
+        return events + [sse("final", render_fragment("_partials/run_final.html",
+                                                      request=self.request, run=self.run,
+                                                      oob=True))]
+
+
+async def run_events(request: Request, hub: StationHub, session_factory: sessionmaker[Session],
+                     run_id: int, next_trace_step: int) -> AsyncIterator[str]:
+    """One run's stream, from `next_trace_step` on for the charts' samples."""
+    stream = _RunStream(request, hub, session_factory, run_id, next_trace_step)
+    yield RETRY
+    deadline_s = time.monotonic() + STREAM_MAX_S
+    # Subscribe before reading the database, so no step falls between the two.
+    async with Subscriptions({"run": hub.subscribe(run_id=run_id)}) as subscriptions:
+        await asyncio.sleep(0)  # let the subscription register
+        try:
+            initial = await anyio.to_thread.run_sync(stream.load)
+        except NotFound:
+            yield sse("final", f"<p class='banner fail'>No run with id {run_id}.</p>")
+            return
+        for piece in initial:
+            yield piece
+        if stream.loaded_run.status in RUN_FINISHED:
+            for piece in await anyio.to_thread.run_sync(stream.final_events):
+                yield piece
+            return
+        while (left_s := deadline_s - time.monotonic()) > 0:
+            item = await subscriptions.next(min(KEEPALIVE_S, left_s))
+            if item is None:
+                yield KEEP_ALIVE
+                continue
+            _tag, event = item
+            if isinstance(event, (RunSnapshot, StationStatus)):
+                if event.status:
+                    yield stream.status_event(event.status)
+            elif isinstance(event, RunBegan):
+                for piece in await anyio.to_thread.run_sync(stream.load):
+                    yield piece
+            elif isinstance(event, StepStored):
+                for piece in await anyio.to_thread.run_sync(stream.step_events):
+                    yield piece
+            elif isinstance(event, RunFinal):
+                for piece in await anyio.to_thread.run_sync(stream.final_events):
+                    yield piece
+                return
+            else:  # overflow, or the feed ended: the browser reconnects and starts afresh
+                return
+
+
+def _station_names(session_factory: sessionmaker[Session]) -> list[str]:
+    with session_factory() as session:
+        return [s.name for s in stations.list_stations(session) if not s.revoked]
+
+
+async def station_events(hub: StationHub, session_factory: sessionmaker[Session],
+                         event_name: str, render: Callable[[], str]) -> AsyncIterator[str]:
+    """`render()` (in a worker thread) on connect and after station events, throttled."""
+    yield RETRY
+    yield sse(event_name, await anyio.to_thread.run_sync(render))
+    names = await anyio.to_thread.run_sync(_station_names, session_factory)
+    deadline_s = time.monotonic() + STREAM_MAX_S
+    last_sent_s = time.monotonic()
+    async with Subscriptions({n: hub.subscribe(station=n) for n in names}) as subscriptions:
+        while (left_s := deadline_s - time.monotonic()) > 0:
+            item = await subscriptions.next(min(KEEPALIVE_S, left_s))
+            if item is None:
+                yield KEEP_ALIVE
+                continue
+            if item[1] is None:
+                return
+            # Coalesce a burst (status every 0.15 s per station) into one render.
+            await asyncio.sleep(max(0.0, last_sent_s + DASHBOARD_MIN_INTERVAL_S
+                                    - time.monotonic()))
+            subscriptions.drain()
+            yield sse(event_name, await anyio.to_thread.run_sync(render))
+            last_sent_s = time.monotonic()
+
+
+def renderer(request: Request, hub: StationHub, session_factory: sessionmaker[Session],
+             template: str, build: Callable[[Session, StationHub], dict[str, Any]]
+             ) -> Callable[[], str]:
+    """A fragment render with its own database session, for a worker thread."""
+    def render() -> str:
+        with session_factory() as session:
+            return render_fragment(template, request=request, **build(session, hub))
+    return render

@@ -1,0 +1,187 @@
+"""The server's side of one agent connection (docs/agent-protocol.md).
+
+The hello is authenticated with the station token, then every run_started / step /
+run_finished is stored through `ingest` in a worker thread and acknowledged only after its
+commit. A resend of something already stored is acknowledged again without storing it twice.
+A refused message gets an `error` naming it and no ack; a storage failure (the database or
+its disk) closes the connection (1011) so the agent reconnects with backoff and resends. A
+station revoked elsewhere (another process) is dropped at its next stored message. What was
+stored or reported is passed to the live feed.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+
+import anyio.to_thread
+from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+from app.contracts.protocol import (
+    CLOSE_BAD_HELLO,
+    CLOSE_BAD_TOKEN,
+    CLOSE_BAD_VERSION,
+    CLOSE_REPLACED,
+    CLOSE_STORAGE_FAILED,
+    PROTOCOL_VERSION,
+    Ack,
+    AgentError,
+    Hello,
+    ProtocolError,
+    RunFinished,
+    RunStarted,
+    ServerError,
+    Status,
+    StepMessage,
+    Welcome,
+    ack_subject,
+    parse_agent_message,
+)
+from app.services import ServiceError, ingest
+from app.services.live_feed import LiveFeed
+from app.services.station_commands import Connection, StationConnections, refuse
+
+log = logging.getLogger(__name__)
+
+HELLO_TIMEOUT_S = 10.0
+
+
+class AgentGateway:
+    """Runs agent connections: handshake, then store-and-ack every reliable message."""
+
+    def __init__(self, session_factory: sessionmaker[Session], connections: StationConnections,
+                 feed: LiveFeed, *, hello_timeout_s: float = HELLO_TIMEOUT_S) -> None:
+        self.session_factory = session_factory
+        self.connections = connections
+        self.feed = feed
+        self.hello_timeout_s = hello_timeout_s
+
+    async def serve(self, websocket: WebSocket) -> None:
+        await websocket.accept()
+        connection = await self._handshake(websocket)
+        if connection is None:
+            return
+        try:
+            while True:
+                frame = await websocket.receive()
+                if frame["type"] == "websocket.disconnect":
+                    return
+                if not await self._handle(connection, frame.get("text") or frame.get("bytes")):
+                    return
+        except WebSocketDisconnect:
+            return
+        finally:
+            self.connections.remove(connection)
+
+    async def _hello(self, websocket: WebSocket) -> Hello | None:
+        """The connection's hello, or None once refused (or gone)."""
+        try:
+            frame = await asyncio.wait_for(websocket.receive(), self.hello_timeout_s)
+        except TimeoutError:
+            await refuse(websocket, CLOSE_BAD_HELLO, f"no hello within {self.hello_timeout_s:g} s")
+            return None
+        if frame["type"] == "websocket.disconnect":
+            return None
+        try:
+            hello = parse_agent_message(frame.get("text") or frame.get("bytes") or b"")
+        except ProtocolError as exc:
+            await refuse(websocket, CLOSE_BAD_HELLO, f"expected a hello: {exc}")
+            return None
+        if not isinstance(hello, Hello):
+            await refuse(websocket, CLOSE_BAD_HELLO,
+                         f"expected a hello first, got {hello.type!r}")
+            return None
+        if hello.protocol_version != PROTOCOL_VERSION:
+            await refuse(websocket, CLOSE_BAD_VERSION,
+                         f"protocol version {hello.protocol_version} is not spoken here; "
+                         f"this server speaks {PROTOCOL_VERSION}")
+            return None
+        return hello
+
+    async def _handshake(self, websocket: WebSocket) -> Connection | None:
+        hello = await self._hello(websocket)
+        if hello is None:
+            return None
+        station = await anyio.to_thread.run_sync(ingest.authenticate, self.session_factory,
+                                                 hello.token)
+        if station is None:
+            await refuse(websocket, CLOSE_BAD_TOKEN, "unknown or revoked station token")
+            return None
+        if hello.station_name not in (None, station):
+            await refuse(websocket, CLOSE_BAD_TOKEN,
+                         f"this token belongs to station {station!r}, not {hello.station_name!r}")
+            return None
+        connection = Connection(station, websocket, active_run_id=hello.active_run_id)
+        previous = self.connections.add(connection)
+        if previous is not None:
+            await refuse(previous.websocket, CLOSE_REPLACED,
+                         "another connection authenticated with this station's token")
+        await connection.send(Welcome(station=station))
+        if hello.active_run_id is not None:
+            self.feed.run_live(hello.active_run_id, station)
+        self.feed.on_online(station, True)
+        log.info("station %s online (%d unacknowledged runs held)", station, len(hello.pending))
+        return connection
+
+    async def _handle(self, connection: Connection, frame: str | bytes | None) -> bool:
+        """Handle one frame; False when the connection must end."""
+        try:
+            message = parse_agent_message(frame if frame is not None else b"")
+        except ProtocolError as exc:
+            await connection.send(ServerError(message=f"refused: {exc}"))
+            return True
+        if isinstance(message, Status):
+            connection.status = self.feed.on_status(connection.station, message)
+        elif isinstance(message, (RunStarted, StepMessage, RunFinished)):
+            return await self._store(connection, message)
+        elif isinstance(message, AgentError):
+            log.warning("station %s reports: %s", connection.station, message.message)
+        else:
+            await connection.send(ServerError(message="refused: a hello is only the first "
+                                                      "message of a connection"))
+        return True
+
+    async def _store(self, connection: Connection,
+                     message: RunStarted | StepMessage | RunFinished) -> bool:
+        subject = ack_subject(message)
+        try:
+            stored = await anyio.to_thread.run_sync(ingest.store, self.session_factory,
+                                                    connection.station, message)
+        except ServiceError as exc:
+            await connection.send(ServerError(
+                message=f"run {message.run_id} {message.type} {subject}: refused: {exc.message}"))
+            return True
+        except ingest.StationRevoked:
+            await self.connections.drop(connection.station)
+            return False
+        except (SQLAlchemyError, OSError) as exc:
+            # The database or its disk failed: a resend may get past it, so the agent keeps the
+            # message, reconnects with backoff and resends.
+            log.exception("storing run %s %s %s from station %s failed", message.run_id,
+                          message.type, subject, connection.station)
+            await refuse(connection.websocket, CLOSE_STORAGE_FAILED,
+                         f"storage failed ({exc.__class__.__name__}); resend later")
+            return False
+        except Exception as exc:  # noqa: BLE001 - a fault of ours with this message
+            # Resending the same message would fail the same way; closing would block every
+            # later message of the station behind it. Refuse it (kept on the lab PC's disk for
+            # a person) and go on with the rest.
+            log.exception("run %s %s %s from station %s could not be handled", message.run_id,
+                          message.type, subject, connection.station)
+            await connection.send(ServerError(
+                message=f"run {message.run_id} {message.type} {subject}: refused: "
+                        f"{exc.__class__.__name__}: {exc}"))
+            return True
+        await connection.send(Ack(run_id=message.run_id, index=subject))
+        if stored.changed:
+            if isinstance(message, RunFinished) and connection.active_run_id == message.run_id:
+                connection.active_run_id = None
+            try:
+                self.feed.on_stored(connection.station, message, stored.step_summary)
+            except Exception:  # noqa: BLE001 - the live view is a view; the station's link is not
+                # Stored and acknowledged already: a fault in the feed to pages must not end
+                # the station's connection (it would reconnect, resend, and fail again).
+                log.exception("live feed of run %s %s %s failed", message.run_id,
+                              message.type, subject)
+        return True
