@@ -39,8 +39,10 @@ services:
       - "8000:8000"
     volumes:
       - server-data:/var/lib/wimucal
+    # /readyz: unauthenticated, 200 once the database is reachable and at the code's schema
+    # (tests/test_docker_compose.py runs this command against a real server).
     healthcheck:
-      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/v1/profiles')"]
+      test: ["CMD", "python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:%s/readyz' % os.environ['WIMUCAL_PORT'], timeout=2)"]
       interval: 3s
       timeout: 3s
       retries: 40
@@ -52,18 +54,21 @@ services:
         condition: service_healthy
     environment:
       WIMUCAL_STATION_TOKEN: *station-token
+      WIMUCAL_SERVER: http://server:8000
+      AGENT_DATA_DIR: /var/lib/wimucal/agent
+      SIM_PORTS: /tmp/sim.json
       SIM_TIME_SCALE: "10"   # the simulated table runs 10x faster than real time
     # The simulator prints its pty paths as one JSON line; the agent opens them like hardware.
     command:
       - sh
       - -c
       - |
-        wimucal simulate --time-scale "$$SIM_TIME_SCALE" > /tmp/sim.json &
-        while [ ! -s /tmp/sim.json ]; do sleep 0.2; done
-        TURNTABLE=$$(python -c "import json; print(json.load(open('/tmp/sim.json'))['turntable'])")
-        BASE=$$(python -c "import json; print(json.load(open('/tmp/sim.json'))['base_station'])")
-        exec wimucal agent --server http://server:8000 --station-name sim-station \
-          --turntable "$$TURNTABLE" --base-station "$$BASE" --data-dir /var/lib/wimucal/agent
+        wimucal simulate --time-scale "$$SIM_TIME_SCALE" > "$$SIM_PORTS" &
+        while [ ! -s "$$SIM_PORTS" ]; do sleep 0.2; done
+        TURNTABLE=$$(python -c "import json, sys; print(json.load(open(sys.argv[1]))['turntable'])" "$$SIM_PORTS")
+        BASE=$$(python -c "import json, sys; print(json.load(open(sys.argv[1]))['base_station'])" "$$SIM_PORTS")
+        exec wimucal agent --station-name sim-station \
+          --turntable "$$TURNTABLE" --base-station "$$BASE" --data-dir "$$AGENT_DATA_DIR"
     volumes:
       - station-data:/var/lib/wimucal
 

@@ -78,6 +78,21 @@ def schema_revisions(engine: Engine, database_url: str) -> tuple[str | None, str
     return current, script.get_current_head() or "", known
 
 
+def readiness_problem(engine: Engine, head: str) -> str | None:
+    """Why the server cannot serve now (database unreachable, schema not at `head`), or None.
+
+    One short query (the schema's revision), no migration scripts read: cheap enough for a
+    load balancer's probe every few seconds."""
+    try:
+        with engine.connect() as connection:
+            current = MigrationContext.configure(connection).get_current_revision()
+    except SQLAlchemyError as exc:
+        return f"database unreachable: {exc.__class__.__name__}"
+    if current != head:
+        return f"database schema is at {current or '(empty)'}, this server needs {head}"
+    return None
+
+
 def _newer_schema(safe_url: str, current: str | None, head: str) -> DatabaseNotReady:
     return DatabaseNotReady(
         f"the database {safe_url} is at schema revision {current}, which this wimucal (schema "

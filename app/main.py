@@ -1,7 +1,8 @@
 """Builds the FastAPI app from Settings: database (migrated), station hub, routers, errors.
 
-Routers: the REST API (/api/v1), the agents' websocket (/agent/ws), login and logout, the
-browser pages (/). A 401 on a page becomes a redirect to the login form.
+Routers: the health probes (/healthz, /readyz), the REST API (/api/v1), the agents' websocket
+(/agent/ws), login and logout, the browser pages (/). A 401 on a page becomes a redirect to the
+login form.
 """
 from __future__ import annotations
 
@@ -16,8 +17,8 @@ from starlette.exceptions import HTTPException
 
 from app.auth.access import NotAuthenticated
 from app.auth.login_redirect import redirect_to_login
-from app.db import make_engine, make_session_factory, prepare_database
-from app.routes import agent_ws, api_errors, auth, pages
+from app.db import make_engine, make_session_factory, prepare_database, schema_revisions
+from app.routes import agent_ws, api_errors, auth, health, pages
 from app.routes.api import api_router
 from app.services import ServiceError, profiles, stations
 from app.services.station_hub import StationHub
@@ -82,11 +83,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = session_factory
+    app.state.schema_head = schema_revisions(engine, settings.database_url)[1]
     app.state.hub = StationHub(session_factory)
     _handle(app, ServiceError, _service_error)
     _handle(app, RequestValidationError, api_errors.validation_error)
     _handle(app, HTTPException, api_errors.http_error)
     _handle(app, NotAuthenticated, redirect_to_login)
+    app.include_router(health.router)
     app.include_router(api_router)
     app.include_router(agent_ws.router)
     app.include_router(auth.router)

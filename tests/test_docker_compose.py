@@ -1,12 +1,27 @@
-"""docker-compose.yml parses, names the three services, and sets only real settings."""
+"""docker-compose.yml parses, names the three services, sets only real settings, and its
+services' commands and healthchecks work when run as processes (no Docker engine here): the
+server's command serves and its healthcheck passes within the retries compose gives it, the
+station's command connects, the database's healthcheck passes against the local PostgreSQL."""
 from __future__ import annotations
 
 import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
+import httpx
+import pytest
 import yaml
 
 from app.db import PROJECT_ROOT
 from app.settings import Settings
+from tests.processes import free_port, stop_process, system_tool, wait_until
+
+VENV_BIN = str(Path(sys.executable).parent)
 
 
 def _compose() -> dict:
@@ -18,7 +33,8 @@ def test_services_are_server_database_and_simulated_station():
     assert set(services) == {"db", "server", "station"}
     assert services["server"]["command"] == ["wimucal", "serve"]
     script = services["station"]["command"][-1]
-    assert "wimucal simulate" in script and "wimucal agent --server http://server:8000" in script
+    assert "wimucal simulate" in script and "exec wimucal agent" in script
+    assert services["station"]["environment"]["WIMUCAL_SERVER"] == "http://server:8000"
 
 
 def test_server_environment_names_exist_in_settings_and_validate():
@@ -37,3 +53,107 @@ def test_station_token_matches_the_server_provisioning():
     services = _compose()["services"]
     tokens = json.loads(services["server"]["environment"]["WIMUCAL_STATION_TOKENS"])
     assert tokens == {"sim-station": services["station"]["environment"]["WIMUCAL_STATION_TOKEN"]}
+
+
+def _seconds(duration: str) -> float:
+    match = re.fullmatch(r"(\d+(?:\.\d+)?)(ms|s|m)", duration)
+    assert match, f"expected a compose duration like 3s, got {duration!r}"
+    return float(match[1]) * {"ms": 0.001, "s": 1.0, "m": 60.0}[match[2]]
+
+
+def _argv(test: list[str]) -> list[str]:
+    """A compose healthcheck `test` as the argv Docker runs."""
+    kind, *rest = test
+    if kind == "CMD":
+        return rest
+    assert kind == "CMD-SHELL", f"expected CMD or CMD-SHELL, got {kind!r}"
+    return ["sh", "-c", rest[0]]
+
+
+def _unescape(script: str) -> str:
+    return script.replace("$$", "$")  # compose's escape for a literal $
+
+
+def _environment(service: dict, **overrides: str) -> dict[str, str]:
+    return {**os.environ, "PATH": f"{VENV_BIN}:{os.environ['PATH']}",
+            **{k: str(v) for k, v in service.get("environment", {}).items()}, **overrides}
+
+
+def _healthy(service: dict, env: dict[str, str], alive: subprocess.Popen | None = None) -> None:
+    """Run the service's healthcheck as compose would: every `interval`, each within
+    `timeout`, healthy at the first pass, unhealthy after `retries` failures."""
+    check = service["healthcheck"]
+    interval_s, timeout_s = _seconds(check["interval"]), _seconds(check["timeout"])
+    failures: list[str] = []
+
+    def passes() -> bool:
+        if alive is not None:
+            assert alive.poll() is None, f"the service's command exited ({alive.returncode})"
+        try:
+            result = subprocess.run(_argv(check["test"]), env=env, capture_output=True,
+                                    text=True, timeout=timeout_s, cwd=PROJECT_ROOT)
+        except subprocess.TimeoutExpired:
+            failures.append("timed out")
+            return False
+        failures.append(result.stderr.strip()[-300:])
+        return result.returncode == 0
+
+    retries = check["retries"]
+    for _ in range(retries):
+        if passes():
+            return
+        time.sleep(interval_s)  # compose's pause between checks: the budget under test
+    raise AssertionError(f"the healthcheck failed {retries} times; last: {failures[-1]!r}")
+
+
+@pytest.fixture
+def compose_server(tmp_path):
+    """The server service's command on a free port and a fresh SQLite database."""
+    service = _compose()["services"]["server"]
+    port = free_port()
+    env = _environment(service, WIMUCAL_PORT=str(port), WIMUCAL_HOST="127.0.0.1",
+                       WIMUCAL_DATA_DIR=str(tmp_path / "server"),
+                       WIMUCAL_DATABASE_URL=f"sqlite:///{tmp_path / 'server' / 'wimucal.db'}")
+    log = (tmp_path / "server.log").open("w")
+    process = subprocess.Popen(service["command"], env=env, cwd=tmp_path, stdout=log,
+                               stderr=subprocess.STDOUT)
+    try:
+        yield service, env, process, f"http://127.0.0.1:{port}"
+    finally:
+        stop_process(process)
+        log.close()
+
+
+def test_the_database_healthcheck_passes_against_a_running_postgresql():
+    system_tool("pg_isready")
+    service = _compose()["services"]["db"]
+    _healthy(service, _environment(service))
+
+
+def test_the_server_turns_healthy_and_the_station_comes_online(compose_server, tmp_path):
+    service, env, server, url = compose_server
+    _healthy(service, env, alive=server)
+    assert httpx.get(f"{url}/healthz", timeout=10).json() == {"status": "ok"}
+
+    token = subprocess.run(["wimucal", "token", "create", "compose-probe"], env=env,
+                           text=True, check=True, capture_output=True).stdout.split()[0]
+    station_service = _compose()["services"]["station"]
+    station_env = _environment(station_service, WIMUCAL_SERVER=url,
+                               AGENT_DATA_DIR=str(tmp_path / "agent"),
+                               SIM_PORTS=str(tmp_path / "sim.json"))
+    command = [_unescape(part) for part in station_service["command"]]
+    station = subprocess.Popen(command, env=station_env, cwd=tmp_path, start_new_session=True,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with httpx.Client(base_url=url, timeout=10,
+                          headers={"Authorization": f"Bearer {token}"}) as client:
+
+            def online() -> bool:
+                assert station.poll() is None, f"the station exited ({station.returncode})"
+                listed = client.get("/api/v1/stations").raise_for_status().json()
+                return any(s["name"] == "sim-station" and s["online"] for s in listed)
+
+            wait_until(online, 60, "the compose station to come online", interval_s=0.5)
+    finally:
+        os.killpg(station.pid, signal.SIGTERM)  # the shell, the simulator and the agent
+        station.wait(30)
