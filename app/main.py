@@ -20,6 +20,7 @@ from app.auth.login_redirect import redirect_to_login
 from app.db import make_engine, make_session_factory, prepare_database, schema_revisions
 from app.routes import agent_ws, api_errors, auth, health, pages
 from app.routes.api import api_router
+from app.security_headers import SecurityHeaders
 from app.services import ServiceError, profiles, stations
 from app.services.station_hub import StationHub
 from app.settings import Settings
@@ -89,6 +90,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _handle(app, RequestValidationError, api_errors.validation_error)
     _handle(app, HTTPException, api_errors.http_error)
     _handle(app, NotAuthenticated, redirect_to_login)
+    app.add_middleware(SecurityHeaders, tls=settings.serves_tls)
     app.include_router(health.router)
     app.include_router(api_router)
     app.include_router(agent_ws.router)

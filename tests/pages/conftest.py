@@ -17,7 +17,7 @@ from urllib.parse import quote
 
 import httpx
 import pytest
-from playwright.sync_api import Browser, Page, expect, sync_playwright
+from playwright.sync_api import Browser, ConsoleMessage, Page, expect, sync_playwright
 
 from tests.processes import free_port, stop_process, wait_until  # noqa: F401 (re-exported)
 
@@ -120,14 +120,26 @@ def browser() -> Browser:
         browser.close()
 
 
+def csp_violation(message: ConsoleMessage) -> str | None:
+    """Chromium's console report of something the Content-Security-Policy refused, if it is one."""
+    text = message.text
+    return text if "Content Security Policy" in text or "Content-Security-Policy" in text else None
+
+
 @pytest.fixture
 def page(browser: Browser) -> Page:
+    """A page in a fresh context; every browser test fails if the Content-Security-Policy
+    refused anything on any page it loaded (an inline script, eval, a style, a connection)."""
     # A lab monitor: 1920 x 1080 at the page's own (large) type sizes.
     context = browser.new_context(viewport={"width": 1600, "height": 1000})
     page = context.new_page()
     page.set_default_timeout(PAGE_TIMEOUT_MS)
+    violations: list[str] = []
+    page.on("console", lambda message: violations.append(v) if (v := csp_violation(message))
+            else None)
     yield page
     context.close()
+    assert not violations, f"the Content-Security-Policy refused: {violations}"
 
 
 @pytest.fixture
