@@ -1,12 +1,13 @@
 """The Content-Security-Policy in a real Chromium: the pages (htmx, plotly charts, forms) load
 and work with nothing refused, and what the policy exists to stop is refused: an injected
-inline script does not run; htmx is configured never to eval. (Every browser test also fails on any refusal: the
-`page` fixture in conftest.py.)"""
+inline script does not run; htmx is configured never to eval. (Every browser test also fails
+on any refusal: the `page` fixture in conftest.py.)"""
 from __future__ import annotations
 
 from playwright.sync_api import Browser, expect
 
 from tests.pages.conftest import ADMIN, PAGE_TIMEOUT_MS, csp_violation, log_in
+
 
 def test_pages_load_with_nothing_refused_and_injected_script_is_refused(browser: Browser,
                                                                          server):
