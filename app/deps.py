@@ -22,6 +22,7 @@ from app.auth import access, csrf
 from app.auth.access import Principal
 from app.auth.sessions import SESSION_COOKIE
 from app.models import User
+from app.pages.shared_renders import SharedRenders
 from app.services.station_hub import StationHub
 from app.settings import Settings
 
@@ -48,6 +49,11 @@ def get_hub(connection: HTTPConnection) -> StationHub:
 
 SessionDep = Annotated[Session, Depends(get_session)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+def get_shared_renders(connection: HTTPConnection) -> SharedRenders:
+    return connection.app.state.shared_renders
+
+
+SharedRendersDep = Annotated[SharedRenders, Depends(get_shared_renders)]
 SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_session_factory)]
 HubDep = Annotated[StationHub, Depends(get_hub)]
 

@@ -18,6 +18,7 @@ from starlette.exceptions import HTTPException
 from app.auth.access import NotAuthenticated
 from app.auth.login_redirect import redirect_to_login
 from app.db import make_engine, make_session_factory, prepare_database, schema_revisions
+from app.pages.shared_renders import SharedRenders
 from app.routes import agent_ws, api_errors, auth, health, pages
 from app.routes.api import api_router
 from app.security_headers import SecurityHeaders
@@ -86,6 +87,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.session_factory = session_factory
     app.state.schema_head = schema_revisions(engine, settings.database_url)[1]
     app.state.hub = StationHub(session_factory)
+    app.state.shared_renders = SharedRenders()
     _handle(app, ServiceError, _service_error)
     _handle(app, RequestValidationError, api_errors.validation_error)
     _handle(app, HTTPException, api_errors.http_error)

@@ -124,7 +124,10 @@ class SyntheticAgent:
 
 
 class Watcher:
-    """A logged-in browser's EventSource on one live stream: counts events, notes 5xx."""
+    """A logged-in browser's EventSource on one live stream: counts events, notes 5xx.
+
+    Like the live page (sse-close="final"), it stops watching a run at its final event, and
+    then follows the dashboard's stream; any other end of a stream is reconnected."""
 
     def __init__(self, client: httpx.AsyncClient, path: str) -> None:
         self.client, self.path = client, path
@@ -139,6 +142,9 @@ class Watcher:
                     return
                 async for line in response.aiter_lines():
                     self.events += line.startswith("event:")
+                    if line == "event: final":
+                        self.path = "/live/dashboard"
+                        break
                     if stop.is_set():
                         return
 

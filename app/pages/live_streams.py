@@ -9,14 +9,17 @@ the live charts, small JSON "trace" events that static/js/wimucal.js appends to 
 - the dashboard's and the stations' streams: the dashboard's live part or the station cards,
   re-rendered on any station event, at most every DASHBOARD_MIN_INTERVAL_S.
 A page reloaded, or reconnecting after a server restart, is brought up to date from the
-database and the hub's latest snapshot. Database work and rendering run in worker threads.
+database and the hub's latest snapshot. Database work and rendering run in worker threads, and
+a fragment that is the same for every watcher is rendered once per event
+(app/pages/shared_renders.py), never on the event loop.
 """
 from __future__ import annotations
 
 import asyncio
 import json
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Hashable
+from functools import partial
 from typing import Any
 
 import anyio.to_thread
@@ -25,6 +28,7 @@ from starlette.requests import Request
 
 from app.models import RUN_FINISHED, Run
 from app.pages import run_view
+from app.pages.shared_renders import SharedRenders
 from app.pages.sse import KEEP_ALIVE, KEEPALIVE_S, RETRY, STREAM_MAX_S, Subscriptions, sse
 from app.pages.templating import render_fragment
 from app.services import NotFound, runs, stations
@@ -44,9 +48,10 @@ class _RunStream:
     """Renders one run's fragments; database work runs in a worker thread."""
 
     def __init__(self, request: Request, hub: StationHub,
-                 session_factory: sessionmaker[Session], run_id: int,
+                 session_factory: sessionmaker[Session], renders: SharedRenders, run_id: int,
                  next_trace_step: int) -> None:
         self.request, self.hub, self.session_factory = request, hub, session_factory
+        self.renders = renders
         self.run_id = run_id
         # The first step whose samples the browser's charts lack: steps before it
         # were drawn by the page, or sent on this stream or an earlier one (Last-Event-ID).
@@ -65,39 +70,66 @@ class _RunStream:
     def _online(self) -> bool:
         return self.loaded_run.station.name in self.hub.online_stations()
 
-    def load(self) -> list[str]:
+    def _read(self) -> tuple[list[str], list[int]]:
         """Read the run from the database: the status and steps fragments as they stand, and
-        the sensor samples of stored steps the browser has not drawn."""
+        the indices of its stored steps."""
         with self.session_factory() as session:
             self.run = run = runs.get_run(session, self.run_id)
             _ = run.station, run.device  # loaded now: the fragments use them after the session
             self.channels = run_view.watched_channels(run)
             rows = run_view.step_rows(run_view.stored_steps(session, self.run_id), self.channels)
-            traces = self._sensor_traces(session, [r.step.index for r in rows])
         self.steps_stored = len(rows)
         status = run_view.live_status(self.hub, run)
-        return [self.status_event(status), self._steps_event(rows), *traces]
+        return ([self._status_event(status, self._online()), self._steps_event(rows)],
+                [r.step.index for r in rows])
 
-    def _sensor_traces(self, session: Session, indices: list[int]) -> list[str]:
-        """A `trace` event per step not yet drawn; its id lets a reconnect resume after it."""
+    async def load(self) -> list[str]:
+        """The fragments as the run stands, and the sensor samples of stored steps the
+        browser has not drawn."""
+        pieces, indices = await anyio.to_thread.run_sync(self._read)
+        return pieces + await self._traces(indices)
+
+    def _trace_event(self, session: Session, index: int) -> str | None:
+        """A step's `trace` event; its id lets a reconnect resume after it. None if the step
+        is not in this worker's view of the database yet."""
+        try:
+            points = run_view.trace_points(session, self.run_id, index, self.channels)
+        except NotFound:
+            return None
+        return sse("trace", json.dumps({
+            "live-rate": {"x": points.t_s, "y": {"0": points.rate_dps}},
+            "live-sensor": {"x": points.t_s, "y": {str(i): v for i, v in points.codes.items()}}}),
+            event_id=str(index))
+
+    def _one_trace(self, index: int) -> str | None:
+        with self.session_factory() as session:
+            return self._trace_event(session, index)
+
+    async def _traces(self, indices: list[int]) -> list[str]:
+        """The `trace` events of the steps this watcher's charts lack, each rendered once for
+        every watcher of the run."""
         events = []
         for index in sorted(i for i in indices if i >= self.next_trace_step):
-            try:
-                points = run_view.trace_points(session, self.run_id, index, self.channels)
-            except NotFound:  # published before this worker's view of the database
+            key = ("trace", self.run_id, index)
+            trace = await self.renders.once(key, partial(self._one_trace, index))
+            if trace is None:  # not in that worker's view of the database yet: ask again later
+                self.renders.forget(key)
                 continue
-            events.append(sse("trace", json.dumps({
-                "live-rate": {"x": points.t_s, "y": {"0": points.rate_dps}},
-                "live-sensor": {"x": points.t_s,
-                                "y": {str(i): v for i, v in points.codes.items()}}}),
-                event_id=str(index)))
+            events.append(trace)
             self.next_trace_step = index + 1
         return events
 
-    def status_event(self, status: dict[str, Any] | None) -> str:
-        state = run_view.live_state(self.loaded_run, self._online(), status, self.steps_stored)
+    def _status_event(self, status: dict[str, Any] | None, online: bool) -> str:
+        state = run_view.live_state(self.loaded_run, online, status, self.steps_stored)
         return sse("status", render_fragment("_partials/run_status.html",
                                              request=self.request, state=state))
+
+    async def status_event(self, status: dict[str, Any]) -> str:
+        """The status fragment, rendered once for every watcher of the run in this state."""
+        online = self._online()
+        key = ("status", self.run_id, self.loaded_run.status, online, self.steps_stored,
+               json.dumps(status, sort_keys=True, default=str))
+        return await self.renders.once(key, lambda: self._status_event(status, online))
 
     def _steps_event(self, rows: list[run_view.StepRow]) -> str:
         figure = run_view.response_so_far(rows, self.channels[0] if self.channels else None)
@@ -105,38 +137,47 @@ class _RunStream:
                                             rows=rows, channels=self.channels,
                                             response_figure=figure))
 
-    def step_events(self) -> list[str]:
+    def _steps_now(self) -> tuple[str, list[int]]:
         with self.session_factory() as session:
             rows = run_view.step_rows(run_view.stored_steps(session, self.run_id), self.channels)
-            traces = self._sensor_traces(session, [r.step.index for r in rows])
-        self.steps_stored = len(rows)
-        return [self._steps_event(rows), *traces]
+        return self._steps_event(rows), [r.step.index for r in rows]
 
-    def final_events(self) -> list[str]:
-        events = self.load()
-        return events + [sse("final", render_fragment("_partials/run_final.html",
-                                                      request=self.request, run=self.run,
-                                                      oob=True))]
+    async def step_events(self, event: StepStored) -> list[str]:
+        """After a stored step: the steps fragment (once per step for every watcher) and the
+        trace events this watcher's charts lack."""
+        fragment, indices = await self.renders.once(("steps", self.run_id, event.index),
+                                                    self._steps_now)
+        self.steps_stored = len(indices)
+        return [fragment, *await self._traces(indices)]
+
+    def _final_event(self) -> str:
+        return sse("final", render_fragment("_partials/run_final.html", request=self.request,
+                                            run=self.run, oob=True))
+
+    async def final_events(self) -> list[str]:
+        events = await self.load()
+        return events + [await self.renders.once(("final", self.run_id), self._final_event)]
 
 
 async def run_events(request: Request, hub: StationHub, session_factory: sessionmaker[Session],
-                     run_id: int, next_trace_step: int) -> AsyncIterator[str]:
+                     renders: SharedRenders, run_id: int,
+                     next_trace_step: int) -> AsyncIterator[str]:
     """One run's stream, from `next_trace_step` on for the charts' samples."""
-    stream = _RunStream(request, hub, session_factory, run_id, next_trace_step)
+    stream = _RunStream(request, hub, session_factory, renders, run_id, next_trace_step)
     yield RETRY
     deadline_s = time.monotonic() + STREAM_MAX_S
     # Subscribe before reading the database, so no step falls between the two.
     async with Subscriptions({"run": hub.subscribe(run_id=run_id)}) as subscriptions:
         await asyncio.sleep(0)  # let the subscription register
         try:
-            initial = await anyio.to_thread.run_sync(stream.load)
+            initial = await stream.load()
         except NotFound:
             yield sse("final", f"<p class='banner fail'>No run with id {run_id}.</p>")
             return
         for piece in initial:
             yield piece
         if stream.loaded_run.status in RUN_FINISHED:
-            for piece in await anyio.to_thread.run_sync(stream.final_events):
+            for piece in await stream.final_events():
                 yield piece
             return
         while (left_s := deadline_s - time.monotonic()) > 0:
@@ -147,15 +188,15 @@ async def run_events(request: Request, hub: StationHub, session_factory: session
             _tag, event = item
             if isinstance(event, (RunSnapshot, StationStatus)):
                 if event.status:
-                    yield stream.status_event(event.status)
+                    yield await stream.status_event(event.status)
             elif isinstance(event, RunBegan):
-                for piece in await anyio.to_thread.run_sync(stream.load):
+                for piece in await stream.load():
                     yield piece
             elif isinstance(event, StepStored):
-                for piece in await anyio.to_thread.run_sync(stream.step_events):
+                for piece in await stream.step_events(event):
                     yield piece
             elif isinstance(event, RunFinal):
-                for piece in await anyio.to_thread.run_sync(stream.final_events):
+                for piece in await stream.final_events():
                     yield piece
                 return
             else:  # overflow, or the feed ended: the browser reconnects and starts afresh
@@ -168,10 +209,17 @@ def _station_names(session_factory: sessionmaker[Session]) -> list[str]:
 
 
 async def station_events(hub: StationHub, session_factory: sessionmaker[Session],
-                         event_name: str, render: Callable[[], str]) -> AsyncIterator[str]:
-    """`render()` (in a worker thread) on connect and after station events, throttled."""
+                         renders: SharedRenders, key: Hashable, event_name: str,
+                         render: Callable[[], str]) -> AsyncIterator[str]:
+    """`render()` (in a worker thread) on connect and after station events, throttled; one
+    render for every watcher of the same `key` woken in the same interval."""
+    feed = hub.feed
+
+    async def rendered(since_version: int) -> str:
+        return sse(event_name, await renders.since(key, since_version, feed.version, render))
+
     yield RETRY
-    yield sse(event_name, await anyio.to_thread.run_sync(render))
+    yield await rendered(feed.version)
     names = await anyio.to_thread.run_sync(_station_names, session_factory)
     deadline_s = time.monotonic() + STREAM_MAX_S
     last_sent_s = time.monotonic()
@@ -183,11 +231,12 @@ async def station_events(hub: StationHub, session_factory: sessionmaker[Session]
                 continue
             if item[1] is None:
                 return
+            woken_at = feed.version
             # Coalesce a burst (status every 0.15 s per station) into one render.
             await asyncio.sleep(max(0.0, last_sent_s + DASHBOARD_MIN_INTERVAL_S
                                     - time.monotonic()))
             subscriptions.drain()
-            yield sse(event_name, await anyio.to_thread.run_sync(render))
+            yield await rendered(woken_at)
             last_sent_s = time.monotonic()
 
 

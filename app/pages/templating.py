@@ -22,8 +22,11 @@ TEMPLATES_DIR = Path(__file__).resolve().parents[2] / "templates"
 STATIC_DIR = Path(__file__).resolve().parents[2] / "static"
 
 # StrictUndefined: a misspelt variable fails the test that renders it instead of printing "".
+# auto_reload off: templates change only with a new release, and checking every template's
+# file on each render was a tenth of the server's time under load (bench load, py-spy).
 environment = Environment(loader=FileSystemLoader(TEMPLATES_DIR), autoescape=True,
-                          undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+                          undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True,
+                          auto_reload=False)
 environment.filters.update(num=fmt.num, pm=fmt.plus_minus, sig=fmt.significant,
                            when=fmt.when, duration=fmt.duration)
 environment.globals.update(holds_role=holds_role, certificate_number=channel_number)

@@ -1,12 +1,13 @@
 """The server's side of one agent connection (docs/agent-protocol.md).
 
 The hello is authenticated with the station token, then every run_started / step /
-run_finished is stored through `ingest` in a worker thread and acknowledged only after its
-commit. A resend of something already stored is acknowledged again without storing it twice.
-A refused message gets an `error` naming it and no ack; a storage failure (the database or
-its disk) closes the connection (1011) so the agent reconnects with backoff and resends. A
-station revoked elsewhere (another process) is dropped at its next stored message. What was
-stored or reported is passed to the live feed.
+run_finished is stored through `ingest` in a worker thread (steps of all stations in groups,
+app/services/group_commit.py) and acknowledged only after its commit. A resend of something
+already stored is acknowledged again without storing it twice. A refused message gets an
+`error` naming it and no ack; a storage failure (the database or its disk) closes the
+connection (1011) so the agent reconnects with backoff and resends. A station revoked
+elsewhere (another process) is dropped at its next stored message. What was stored or
+reported is passed to the live feed.
 """
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ from app.contracts.protocol import (
     parse_agent_message,
 )
 from app.services import ServiceError, ingest
+from app.services.group_commit import StepCommitter
 from app.services.live_feed import LiveFeed
 from app.services.station_commands import Connection, StationConnections, refuse
 
@@ -56,6 +58,7 @@ class AgentGateway:
         self.connections = connections
         self.feed = feed
         self.hello_timeout_s = hello_timeout_s
+        self.steps = StepCommitter(session_factory)
 
     async def serve(self, websocket: WebSocket) -> None:
         await websocket.accept()
@@ -146,8 +149,11 @@ class AgentGateway:
                      message: RunStarted | StepMessage | RunFinished) -> bool:
         subject = ack_subject(message)
         try:
-            stored = await anyio.to_thread.run_sync(ingest.store, self.session_factory,
-                                                    connection.station, message)
+            if isinstance(message, StepMessage):  # many per second: committed in groups
+                stored = await self.steps.store(connection.station, message)
+            else:  # a run's start and end, on their own (the end may run the analysis)
+                stored = await anyio.to_thread.run_sync(ingest.store, self.session_factory,
+                                                        connection.station, message)
         except ServiceError as exc:
             await connection.send(ServerError(
                 message=f"run {message.run_id} {message.type} {subject}: refused: {exc.message}"))

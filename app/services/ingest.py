@@ -1,4 +1,5 @@
-"""What an agent sends, stored: one transaction per wire message, committed before the ack.
+"""What an agent sends, stored and committed before the ack: one transaction per wire message,
+or one for a group of steps from many stations (`store_group`).
 
 Glue between the protocol's messages (app/contracts/protocol.py) and the run services: sync
 functions for a worker thread, each opening its own session. A station may only write to its own
@@ -50,29 +51,58 @@ class Stored:
     step_summary: dict[str, Any] | None = None
 
 
+def _store_in(session: Session, station_name: str, message: Reliable) -> Stored:
+    """Store one acknowledged-kind message in `session`, uncommitted."""
+    summary = None
+    _check_owner(session, station_name, message.run_id)
+    if isinstance(message, RunStarted):
+        changed = runs.get_run(session, message.run_id).header is None
+        runs.mark_started(session, message.run_id, message.header)
+    elif isinstance(message, StepMessage):
+        t_s, table_rate_dps, codes = message.samples.arrays()
+        step = runs.store_step(session, message.run_id, index=message.index,
+                               commanded_rate_dps=message.commanded_rate_dps, t_s=t_s,
+                               table_rate_dps=table_rate_dps, codes=codes,
+                               extra=message.extra or None)
+        changed, summary = step is not None, step.summary if step is not None else None
+    elif isinstance(message, RunFinished):
+        changed = runs.report_finished(session, message.run_id, station_name=station_name,
+                                       outcome=message.outcome,
+                                       reason=message.reason or None,
+                                       steps_total=message.steps_total,
+                                       header=message.header)
+    else:
+        raise TypeError(f"{message.type!r} is not a stored message")
+    return Stored(changed, summary)
+
+
 def store(session_factory: sessionmaker[Session], station_name: str,
           message: Reliable) -> Stored:
     """Store one acknowledged-kind message and commit."""
-    summary = None
     with session_factory() as session:
-        _check_owner(session, station_name, message.run_id)
-        if isinstance(message, RunStarted):
-            changed = runs.get_run(session, message.run_id).header is None
-            runs.mark_started(session, message.run_id, message.header)
-        elif isinstance(message, StepMessage):
-            t_s, table_rate_dps, codes = message.samples.arrays()
-            step = runs.store_step(session, message.run_id, index=message.index,
-                                   commanded_rate_dps=message.commanded_rate_dps, t_s=t_s,
-                                   table_rate_dps=table_rate_dps, codes=codes,
-                                   extra=message.extra or None)
-            changed, summary = step is not None, step.summary if step is not None else None
-        elif isinstance(message, RunFinished):
-            changed = runs.report_finished(session, message.run_id, station_name=station_name,
-                                           outcome=message.outcome,
-                                           reason=message.reason or None,
-                                           steps_total=message.steps_total,
-                                           header=message.header)
-        else:
-            raise TypeError(f"{message.type!r} is not a stored message")
+        stored = _store_in(session, station_name, message)
         session.commit()
-    return Stored(changed, summary)
+    return stored
+
+
+def store_group(session_factory: sessionmaker[Session],
+                items: list[tuple[str, Reliable]]) -> list[Stored | Exception]:
+    """Store several stations' messages (station name, message) in one transaction: one
+    commit for the group. If any message is refused or fails, the group is rolled back and
+    each is stored on its own (`store`), so one message's fault stays its own. Per item: what
+    `store` returns, or the exception it raised."""
+    try:
+        with session_factory() as session:
+            results: list[Stored | Exception] = [
+                _store_in(session, station, message) for station, message in items]
+            session.commit()
+        return results
+    except Exception:  # noqa: BLE001 - sorted out below, message by message
+        pass
+    alone: list[Stored | Exception] = []
+    for station, message in items:
+        try:
+            alone.append(store(session_factory, station, message))
+        except Exception as exc:  # noqa: BLE001 - handed to that message's sender
+            alone.append(exc)
+    return alone

@@ -67,6 +67,9 @@ class LiveFeed:
         self.live_status_interval_s = live_status_interval_s
         self._station_state = station_state
         self._runs: OrderedDict[int, _RunLive] = OrderedDict()
+        # Counts the events published to station topics: a page re-rendered on any station
+        # event shares a render started since the event that woke it (app/pages/shared_renders).
+        self.version = 0
 
     def run_live(self, run_id: int, station: str) -> _RunLive:
         live = self._runs.get(run_id)
@@ -76,14 +79,18 @@ class LiveFeed:
                 self._runs.popitem(last=False)
         return live
 
+    def _publish_station(self, station: str, event: BusEvent) -> None:
+        self.version += 1
+        self.bus.publish(("station", station), event)
+
     def on_online(self, station: str, online: bool) -> None:
-        self.bus.publish(("station", station), StationOnline(station, online))
+        self._publish_station(station, StationOnline(station, online))
 
     def on_status(self, station: str, message: Status) -> dict[str, Any]:
         """Publish a station's status; the status as the snapshot shows it."""
         status = message.model_dump(exclude={"type"})
         event = StationStatus(station, status)
-        self.bus.publish(("station", station), event)
+        self._publish_station(station, event)
         if message.run_id is not None:
             live = self.run_live(message.run_id, station)
             if live.station == station and live.final is None:
@@ -103,7 +110,7 @@ class LiveFeed:
         else:
             event = live.final = RunFinal(message.run_id, station, message.outcome,
                                           message.reason, message.steps_total)
-        self.bus.publish(("station", station), event)
+        self._publish_station(station, event)
         self.bus.publish(("run", message.run_id), event)
 
     def _snapshot(self, to: Topic) -> StationSnapshot | RunSnapshot:

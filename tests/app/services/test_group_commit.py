@@ -1,0 +1,74 @@
+"""Steps of many stations committed in groups: every step stored once and acknowledged with
+its own result; a refused step in a group refuses only itself."""
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from sqlalchemy import func, select
+
+from app.contracts.protocol import RunStarted, Samples, StepMessage
+from app.models import Step
+from app.services import Conflict, ingest, profiles, runs, stations
+from app.services.group_commit import StepCommitter
+from tests.fixtures.run_data import quick_header, quick_step
+
+STATIONS = [f"lab-{i}" for i in range(6)]
+
+
+def _step(run_id: int, index: int) -> StepMessage:
+    step = quick_step(index)
+    return StepMessage(run_id=run_id, index=index, commanded_rate_dps=step["commanded_rate_dps"],
+                       samples=Samples.from_arrays(step["t_s"], step["table_rate_dps"],
+                                                   step["codes"]))
+
+
+@pytest.fixture
+def started_runs(session_factory) -> dict[str, int]:
+    """A started run on each of STATIONS: station name -> run id."""
+    with session_factory() as session:
+        profiles.sync_profiles(session)
+        ids = {}
+        for i, name in enumerate(STATIONS):
+            stations.create_station(session, name)
+            ids[name] = runs.create_run(session, station_name=name,
+                                        device_serial=f"WIMU-{i:04d}", profile_name="quick",
+                                        orientation="+z", radius_m=None, operator="t").id
+        session.commit()
+    for name, run_id in ids.items():
+        ingest.store(session_factory, name, RunStarted(run_id=run_id,
+                                                      header=quick_header("WIMU-0000")))
+    return ids
+
+
+def _stored_steps(session_factory) -> int:
+    with session_factory() as session:
+        return session.scalar(select(func.count()).select_from(Step))
+
+
+def test_a_group_is_one_transaction_and_a_refused_step_refuses_only_itself(session_factory,
+                                                                         started_runs):
+    a, b = STATIONS[0], STATIONS[1]
+    items = [(a, _step(started_runs[a], 0)),
+             (a, _step(started_runs[b], 0)),     # another station's run: refused
+             (b, _step(started_runs[b], 0)),
+             (b, _step(started_runs[b], 0))]     # a resend within the group: stored once
+    results = ingest.store_group(session_factory, items)
+    assert [type(r).__name__ for r in results] == ["Stored", "Conflict", "Stored", "Stored"]
+    assert isinstance(results[1], Conflict) and "belongs to station" in str(results[1])
+    assert [r.changed for r in results if isinstance(r, ingest.Stored)] == [True, True, False]
+    assert _stored_steps(session_factory) == 2
+
+
+def test_concurrent_steps_share_commits_and_each_gets_its_own_result(session_factory,
+                                                                     started_runs):
+    async def all_stations() -> tuple[list[ingest.Stored], int]:
+        committer = StepCommitter(session_factory)
+        stored = await asyncio.gather(*(committer.store(name, _step(started_runs[name], i))
+                                        for i in range(3) for name in STATIONS))
+        return stored, committer.groups
+
+    stored, groups = asyncio.run(all_stations())
+    assert all(s.changed and s.step_summary for s in stored)
+    assert _stored_steps(session_factory) == 3 * len(STATIONS)
+    assert groups < 3 * len(STATIONS)  # queued while the first commit ran: grouped
