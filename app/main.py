@@ -1,8 +1,8 @@
 """Builds the FastAPI app from Settings: database (migrated), station hub, routers, errors.
 
-Routers: the health probes (/healthz, /readyz), the REST API (/api/v1), the agents' websocket
-(/agent/ws), login and logout, the browser pages (/). A 401 on a page becomes a redirect to the
-login form.
+Routers: the health probes (/healthz, /readyz), the metrics (/metrics), the REST API
+(/api/v1), the agents' websocket (/agent/ws), login and logout, the browser pages (/). A 401 on
+a page becomes a redirect to the login form.
 """
 from __future__ import annotations
 
@@ -19,10 +19,11 @@ from app.auth.access import NotAuthenticated
 from app.auth.login_redirect import redirect_to_login
 from app.db import make_engine, make_session_factory, prepare_database, schema_revisions
 from app.pages.shared_renders import SharedRenders
-from app.routes import agent_ws, api_errors, auth, health, pages
+from app.routes import agent_ws, api_errors, auth, health, metrics, pages
 from app.routes.api import api_router
 from app.security_headers import SecurityHeaders
 from app.services import ServiceError, profiles, stations
+from app.services.metrics import ServerMetrics
 from app.services.station_hub import StationHub
 from app.settings import Settings
 
@@ -86,7 +87,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = engine
     app.state.session_factory = session_factory
     app.state.schema_head = schema_revisions(engine, settings.database_url)[1]
-    app.state.hub = StationHub(session_factory)
+    app.state.metrics = ServerMetrics()
+    app.state.hub = StationHub(session_factory, metrics=app.state.metrics)
     app.state.shared_renders = SharedRenders()
     _handle(app, ServiceError, _service_error)
     _handle(app, RequestValidationError, api_errors.validation_error)
@@ -94,6 +96,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _handle(app, NotAuthenticated, redirect_to_login)
     app.add_middleware(SecurityHeaders, tls=settings.serves_tls)
     app.include_router(health.router)
+    app.include_router(metrics.router)
     app.include_router(api_router)
     app.include_router(agent_ws.router)
     app.include_router(auth.router)

@@ -51,6 +51,8 @@ class Settings(BaseSettings):
                                 "chromium package) that prints calibration certificates to "
                                 "PDF (app/pages/pdf.py); without it certificates are HTML "
                                 "only.")
+    metrics_token: str | None = Field(None, description="Bearer token a Prometheus scraper "
+                                      "sends to GET /metrics; unset: admins only.")
     session_cookie_secure: bool | None = Field(None, description="Send the session cookie "
                                                "over HTTPS only; unset means true in "
                                                "production and false in development "

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 
 import anyio.to_thread
 from sqlalchemy.exc import SQLAlchemyError
@@ -42,6 +43,7 @@ from app.contracts.protocol import (
 from app.services import ServiceError, ingest
 from app.services.group_commit import StepCommitter
 from app.services.live_feed import LiveFeed
+from app.services.metrics import ServerMetrics
 from app.services.station_commands import Connection, StationConnections, refuse
 
 log = logging.getLogger(__name__)
@@ -53,8 +55,10 @@ class AgentGateway:
     """Runs agent connections: handshake, then store-and-ack every reliable message."""
 
     def __init__(self, session_factory: sessionmaker[Session], connections: StationConnections,
-                 feed: LiveFeed, *, hello_timeout_s: float = HELLO_TIMEOUT_S) -> None:
+                 feed: LiveFeed, metrics: ServerMetrics, *,
+                 hello_timeout_s: float = HELLO_TIMEOUT_S) -> None:
         self.session_factory = session_factory
+        self.metrics = metrics
         self.connections = connections
         self.feed = feed
         self.hello_timeout_s = hello_timeout_s
@@ -145,9 +149,19 @@ class AgentGateway:
                                                       "message of a connection"))
         return True
 
+    def _count(self, message: RunStarted | StepMessage | RunFinished, stored: ingest.Stored,
+               ack_s: float) -> None:
+        if isinstance(message, StepMessage):
+            self.metrics.step_ack_seconds.observe(ack_s)
+            if stored.changed:
+                self.metrics.steps_ingested.inc()
+        elif isinstance(message, RunFinished) and stored.changed:
+            self.metrics.runs_finished.labels(outcome=message.outcome).inc()
+
     async def _store(self, connection: Connection,
                      message: RunStarted | StepMessage | RunFinished) -> bool:
         subject = ack_subject(message)
+        received_s = time.perf_counter()
         try:
             if isinstance(message, StepMessage):  # many per second: committed in groups
                 stored = await self.steps.store(connection.station, message)
@@ -180,6 +194,7 @@ class AgentGateway:
                         f"{exc.__class__.__name__}: {exc}"))
             return True
         await connection.send(Ack(run_id=message.run_id, index=subject))
+        self._count(message, stored, time.perf_counter() - received_s)
         if stored.changed:
             if isinstance(message, RunFinished) and connection.active_run_id == message.run_id:
                 connection.active_run_id = None

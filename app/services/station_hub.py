@@ -18,6 +18,7 @@ from app.contracts.protocol import Start
 from app.services.agent_gateway import HELLO_TIMEOUT_S, AgentGateway
 from app.services.hub_events import HubEvent
 from app.services.live_feed import LIVE_STATUS_INTERVAL_S, LiveFeed
+from app.services.metrics import ServerMetrics
 from app.services.station_commands import (
     REVOKED_REASON,
     StationBusy,
@@ -32,13 +33,17 @@ class StationHub:
     """Every connected station of one server, and the live feed of their runs."""
 
     def __init__(self, session_factory: sessionmaker[Session], *,
+                 metrics: ServerMetrics | None = None,
                  live_status_interval_s: float = LIVE_STATUS_INTERVAL_S,
                  hello_timeout_s: float = HELLO_TIMEOUT_S) -> None:
         self.feed = LiveFeed(self._station_state, live_status_interval_s=live_status_interval_s)
         self.connections = StationConnections(
             on_run_commanded=lambda run_id, station: self.feed.run_live(run_id, station),
             on_offline=lambda station: self.feed.on_online(station, False))
-        self.gateway = AgentGateway(session_factory, self.connections, self.feed,
+        self.metrics = metrics or ServerMetrics()
+        self.metrics.observe(lambda: len(self.connections.online()),
+                             self.feed.bus.subscriber_count)
+        self.gateway = AgentGateway(session_factory, self.connections, self.feed, self.metrics,
                                     hello_timeout_s=hello_timeout_s)
 
     def _station_state(self, station: str) -> tuple[bool, int | None, Any]:
