@@ -7,7 +7,10 @@ code does not know. Downgrades are not offered: a migration may drop what cannot
 """
 from __future__ import annotations
 
+import fcntl
+import os
 from pathlib import Path
+from typing import IO
 
 from alembic import command
 from alembic.config import Config
@@ -36,6 +39,41 @@ def _sqlite_pragmas(dbapi_connection, _record) -> None:
     cursor.execute("PRAGMA foreign_keys=ON")
     cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
     cursor.close()
+
+
+def sqlite_path(database_url: str) -> Path | None:
+    """The file of a SQLite URL (None for PostgreSQL or an in-memory database)."""
+    if not database_url.startswith("sqlite"):
+        return None
+    path = database_url.split("///", 1)[-1]
+    return Path(path) if path and path != ":memory:" else None
+
+
+def hold_sqlite_for_one_server(database_url: str) -> IO[str] | None:
+    """For a SQLite database: lock it for this server process (held while the returned file
+    is open) or raise DatabaseNotReady naming the process that has it. The live feed and the
+    agents' connections live in one process; replicas need PostgreSQL (docs/deploy.md)."""
+    path = sqlite_path(database_url)
+    if path is None:
+        return None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = (path.parent / f"{path.name}.server-lock").open("a+")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.seek(0)
+        holder = lock.read().strip() or "unknown"
+        lock.close()
+        raise DatabaseNotReady(
+            f"another wimucal serve (pid {holder}) is serving the SQLite database {path}: "
+            "SQLite serves one server process. Stop that one, or run several replicas on "
+            "PostgreSQL (WIMUCAL_DATABASE_URL=postgresql+psycopg://...; docs/deploy.md, "
+            "Replicas).") from None
+    lock.seek(0)
+    lock.truncate()
+    lock.write(f"{os.getpid()}\n")
+    lock.flush()
+    return lock
 
 
 def make_engine(database_url: str) -> Engine:

@@ -15,7 +15,7 @@ import sys
 import uvicorn
 from pydantic import ValidationError
 
-from app.db import DatabaseNotReady
+from app.db import DatabaseNotReady, hold_sqlite_for_one_server
 from app.main import create_app
 from app.settings import Settings
 
@@ -70,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = settings_from(args)
         check_tls_files(settings)
+        server_lock = hold_sqlite_for_one_server(settings.database_url)
         app = create_app(settings)
     except (ValidationError, DatabaseNotReady, TlsFilesError) as exc:
         print(f"wimucal serve: {exc}", file=sys.stderr)
@@ -80,4 +81,6 @@ def run(args: argparse.Namespace) -> int:
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="info",
                 timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
                 ssl_certfile=settings.tls_certfile, ssl_keyfile=settings.tls_keyfile)
+    if server_lock is not None:
+        server_lock.close()  # held until now: another server may take the database
     return 0
