@@ -1,5 +1,6 @@
-# wimucal for one lab: the server, its PostgreSQL, and one simulated station (turntable + WIMU
-# on ptys, with its agent). Replace the simulated station by `wimucal agent` on each lab PC.
+# wimucal for one lab: two server replicas behind a load balancer, their PostgreSQL, and one
+# simulated station (turntable + WIMU on ptys, with its agent, connected through the
+# balancer). Replace the simulated station by `wimucal agent` on each lab PC.
 #   docker compose up --build      then open http://localhost:8000/docs
 # Settings a site changes are marked SITE.
 x-station-token: &station-token "sim-station-token-change-me-0123456789abcdef"  # SITE
@@ -19,24 +20,25 @@ services:
       timeout: 3s
       retries: 30
 
-  server:
+  # Two replicas of the server on one PostgreSQL (app/services/replication.py joins their live
+  # feeds and station commands by LISTEN/NOTIFY), behind a load balancer without sticky
+  # sessions. server-b starts once server-a has migrated the schema.
+  server-a: &server
     build: .
     image: wimucal:latest
     command: ["wimucal", "serve"]
     depends_on:
       db:
         condition: service_healthy
-    environment:
+    environment: &server-environment
       WIMUCAL_ENVIRONMENT: production
       WIMUCAL_HOST: 0.0.0.0
-      WIMUCAL_PORT: "8000"                                       # SITE
+      WIMUCAL_PORT: "8000"
       WIMUCAL_DATABASE_URL: postgresql+psycopg://wimucal:wimucal@db:5432/wimucal  # SITE
       WIMUCAL_DATA_DIR: /var/lib/wimucal
       WIMUCAL_MIGRATE_ON_START: "true"
-      WIMUCAL_SECRET_KEY: change-me-to-a-long-random-value       # SITE
+      WIMUCAL_SECRET_KEY: change-me-to-a-long-random-value       # SITE (the same on every replica)
       WIMUCAL_STATION_TOKENS: '{"sim-station": "sim-station-token-change-me-0123456789abcdef"}'  # SITE
-    ports:
-      - "8000:8000"
     volumes:
       - server-data:/var/lib/wimucal
     # /readyz: unauthenticated, 200 once the database is reachable and at the code's schema
@@ -47,14 +49,39 @@ services:
       timeout: 3s
       retries: 40
 
+  server-b:
+    <<: *server
+    depends_on:
+      server-a:
+        condition: service_healthy
+    environment:
+      <<: *server-environment
+      WIMUCAL_MIGRATE_ON_START: "false"   # server-a migrates; b only checks the schema
+    volumes:
+      - server-b-data:/var/lib/wimucal
+
+  # Any load balancer will do (no sticky sessions needed): deploy/proxy/Caddyfile.replicas
+  # passes websockets and server-sent events through and takes out a replica whose /readyz
+  # fails.
+  lb:
+    image: caddy:2
+    command: ["caddy", "run", "--config", "/etc/caddy/Caddyfile", "--adapter", "caddyfile"]
+    volumes:
+      - ./deploy/proxy/Caddyfile.replicas:/etc/caddy/Caddyfile:ro
+    depends_on:
+      server-a:
+        condition: service_healthy
+    ports:
+      - "8000:8000"                                              # SITE
+
   station:
     image: wimucal:latest
     depends_on:
-      server:
-        condition: service_healthy
+      lb:
+        condition: service_started
     environment:
       WIMUCAL_STATION_TOKEN: *station-token
-      WIMUCAL_SERVER: http://server:8000
+      WIMUCAL_SERVER: http://lb:8000
       AGENT_DATA_DIR: /var/lib/wimucal/agent
       SIM_PORTS: /tmp/sim.json
       SIM_TIME_SCALE: "10"   # the simulated table runs 10x faster than real time
@@ -75,4 +102,5 @@ services:
 volumes:
   db-data:
   server-data:
+  server-b-data:
   station-data:

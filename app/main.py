@@ -62,8 +62,12 @@ def _handle(app: FastAPI, exc_type: type[E],
     app.add_exception_handler(exc_type, call)
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """The app; raises app.db.DatabaseNotReady when the database cannot be used."""
+def create_app(settings: Settings | None = None, *, replicate: bool = False) -> FastAPI:
+    """The app; raises app.db.DatabaseNotReady when the database cannot be used.
+
+    `replicate` (what `wimucal serve` asks for): on PostgreSQL, join the other server
+    replicas (app/services/replication.py) while the app runs. In-process test clients,
+    which may run one app's lifespan on several event loops, leave it off."""
     settings = settings or Settings()
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     engine = make_engine(settings.database_url)
@@ -76,8 +80,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         session.commit()
 
     @asynccontextmanager
-    async def lifespan(_app: FastAPI):
+    async def lifespan(app: FastAPI):
+        await app.state.hub.start()  # on PostgreSQL: joins the other replicas
         yield
+        await app.state.hub.stop()
         engine.dispose()
 
     app = FastAPI(title="wimucal", version="1", openapi_tags=OPENAPI_TAGS, lifespan=lifespan,
@@ -88,7 +94,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.session_factory = session_factory
     app.state.schema_head = schema_revisions(engine, settings.database_url)[1]
     app.state.metrics = ServerMetrics()
-    app.state.hub = StationHub(session_factory, metrics=app.state.metrics)
+    app.state.hub = StationHub(session_factory, metrics=app.state.metrics,
+                               replicas_url=settings.database_url if replicate else "")
     app.state.shared_renders = SharedRenders()
     _handle(app, ServiceError, _service_error)
     _handle(app, RequestValidationError, api_errors.validation_error)

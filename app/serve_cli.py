@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         settings = settings_from(args)
         check_tls_files(settings)
         server_lock = hold_sqlite_for_one_server(settings.database_url)
-        app = create_app(settings)
+        app = create_app(settings, replicate=True)
     except (ValidationError, DatabaseNotReady, TlsFilesError) as exc:
         print(f"wimucal serve: {exc}", file=sys.stderr)
         return 2

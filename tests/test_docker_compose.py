@@ -1,7 +1,9 @@
-"""docker-compose.yml parses, names the three services, sets only real settings, and its
-services' commands and healthchecks work when run as processes (no Docker engine here): the
-server's command serves and its healthcheck passes within the retries compose gives it, the
-station's command connects, the database's healthcheck passes against the local PostgreSQL."""
+"""docker-compose.yml parses, names its services, sets only real settings, and its services'
+commands and healthchecks work when run as processes (no Docker engine here): both server
+replicas' commands serve one PostgreSQL and their healthchecks pass within the retries compose
+gives them, the station's command connects through a balancer, the database's healthcheck
+passes against the local PostgreSQL. The balancer service is Caddy, which this machine lacks:
+tests/balancer.py stands in for it (round robin, no sticky sessions)."""
 from __future__ import annotations
 
 import json
@@ -19,6 +21,7 @@ import yaml
 
 from app.db import PROJECT_ROOT
 from app.settings import Settings
+from tests.balancer import RoundRobinBalancer
 from tests.processes import free_port, stop_process, system_tool, wait_until
 
 VENV_BIN = str(Path(sys.executable).parent)
@@ -28,17 +31,25 @@ def _compose() -> dict:
     return yaml.safe_load((PROJECT_ROOT / "docker-compose.yml").read_text())
 
 
-def test_services_are_server_database_and_simulated_station():
+def test_services_are_two_replicas_a_balancer_the_database_and_a_station():
     services = _compose()["services"]
-    assert set(services) == {"db", "server", "station"}
-    assert services["server"]["command"] == ["wimucal", "serve"]
+    assert set(services) == {"db", "server-a", "server-b", "lb", "station"}
+    for replica in ("server-a", "server-b"):
+        assert services[replica]["command"] == ["wimucal", "serve"]
+    assert services["server-b"]["environment"]["WIMUCAL_MIGRATE_ON_START"] == "false"
+    assert "./deploy/proxy/Caddyfile.replicas:/etc/caddy/Caddyfile:ro" in \
+        services["lb"]["volumes"]
+    caddyfile = (PROJECT_ROOT / "deploy/proxy/Caddyfile.replicas").read_text()
+    assert "reverse_proxy server-a:8000 server-b:8000" in caddyfile
+    assert "health_uri /readyz" in caddyfile
     script = services["station"]["command"][-1]
     assert "wimucal simulate" in script and "exec wimucal agent" in script
-    assert services["station"]["environment"]["WIMUCAL_SERVER"] == "http://server:8000"
+    assert services["station"]["environment"]["WIMUCAL_SERVER"] == "http://lb:8000"
 
 
-def test_server_environment_names_exist_in_settings_and_validate():
-    environment = _compose()["services"]["server"]["environment"]
+@pytest.mark.parametrize("replica", ["server-a", "server-b"])
+def test_server_environment_names_exist_in_settings_and_validate(replica):
+    environment = _compose()["services"][replica]["environment"]
     fields = {f"WIMUCAL_{name.upper()}" for name in Settings.model_fields}
     assert set(environment) <= fields, set(environment) - fields
     settings = Settings(**{k.removeprefix("WIMUCAL_").lower(): v
@@ -51,7 +62,7 @@ def test_server_environment_names_exist_in_settings_and_validate():
 
 def test_station_token_matches_the_server_provisioning():
     services = _compose()["services"]
-    tokens = json.loads(services["server"]["environment"]["WIMUCAL_STATION_TOKENS"])
+    tokens = json.loads(services["server-a"]["environment"]["WIMUCAL_STATION_TOKENS"])
     assert tokens == {"sim-station": services["station"]["environment"]["WIMUCAL_STATION_TOKEN"]}
 
 
@@ -107,21 +118,32 @@ def _healthy(service: dict, env: dict[str, str], alive: subprocess.Popen | None 
 
 
 @pytest.fixture
-def compose_server(tmp_path):
-    """The server service's command on a free port and a fresh SQLite database."""
-    service = _compose()["services"]["server"]
-    port = free_port()
-    env = _environment(service, WIMUCAL_PORT=str(port), WIMUCAL_HOST="127.0.0.1",
-                       WIMUCAL_DATA_DIR=str(tmp_path / "server"),
-                       WIMUCAL_DATABASE_URL=f"sqlite:///{tmp_path / 'server' / 'wimucal.db'}")
-    log = (tmp_path / "server.log").open("w")
-    process = subprocess.Popen(service["command"], env=env, cwd=tmp_path, stdout=log,
-                               stderr=subprocess.STDOUT)
+def compose_servers(tmp_path, database_url):
+    """Both replicas' commands, each on a free port, on one fresh PostgreSQL database, each
+    started once the one before it is healthy (as compose's depends_on says)."""
+    started: list[subprocess.Popen] = []
+    logs = []
+
+    def start(name: str) -> tuple[dict, dict[str, str], subprocess.Popen, str]:
+        service = _compose()["services"][name]
+        port = free_port()
+        env = _environment(service, WIMUCAL_PORT=str(port), WIMUCAL_HOST="127.0.0.1",
+                           WIMUCAL_DATA_DIR=str(tmp_path / name),
+                           WIMUCAL_DATABASE_URL=database_url)
+        logs.append(log := (tmp_path / f"{name}.log").open("w"))
+        process = subprocess.Popen(service["command"], env=env, cwd=tmp_path, stdout=log,
+                                   stderr=subprocess.STDOUT)
+        started.append(process)
+        _healthy(service, env, alive=process)
+        return service, env, process, f"http://127.0.0.1:{port}"
+
     try:
-        yield service, env, process, f"http://127.0.0.1:{port}"
+        yield start
     finally:
-        stop_process(process)
-        log.close()
+        for process in started:
+            stop_process(process)
+        for log in logs:
+            log.close()
 
 
 def test_the_database_healthcheck_passes_against_a_running_postgresql():
@@ -130,22 +152,25 @@ def test_the_database_healthcheck_passes_against_a_running_postgresql():
     _healthy(service, _environment(service))
 
 
-def test_the_server_turns_healthy_and_the_station_comes_online(compose_server, tmp_path):
-    service, env, server, url = compose_server
-    _healthy(service, env, alive=server)
-    assert httpx.get(f"{url}/healthz", timeout=10).json() == {"status": "ok"}
+@pytest.mark.parametrize("database_url", ["postgresql"], indirect=True)
+def test_both_replicas_turn_healthy_and_the_station_comes_online(compose_servers, tmp_path):
+    _, env, _, url_a = compose_servers("server-a")
+    _, _, _, url_b = compose_servers("server-b")
+    for url in (url_a, url_b):
+        assert httpx.get(f"{url}/healthz", timeout=10).json() == {"status": "ok"}
+    balancer = RoundRobinBalancer([int(u.rsplit(":", 1)[1]) for u in (url_a, url_b)])
 
     token = subprocess.run(["wimucal", "token", "create", "compose-probe"], env=env,
                            text=True, check=True, capture_output=True).stdout.split()[0]
     station_service = _compose()["services"]["station"]
-    station_env = _environment(station_service, WIMUCAL_SERVER=url,
+    station_env = _environment(station_service, WIMUCAL_SERVER=balancer.url,
                                AGENT_DATA_DIR=str(tmp_path / "agent"),
                                SIM_PORTS=str(tmp_path / "sim.json"))
     command = [_unescape(part) for part in station_service["command"]]
     station = subprocess.Popen(command, env=station_env, cwd=tmp_path, start_new_session=True,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        with httpx.Client(base_url=url, timeout=10,
+        with httpx.Client(base_url=url_b, timeout=10,
                           headers={"Authorization": f"Bearer {token}"}) as client:
 
             def online() -> bool:
@@ -157,3 +182,4 @@ def test_the_server_turns_healthy_and_the_station_comes_online(compose_server, t
     finally:
         os.killpg(station.pid, signal.SIGTERM)  # the shell, the simulator and the agent
         station.wait(30)
+        balancer.close()

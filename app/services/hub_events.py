@@ -43,6 +43,7 @@ class StepStored:
 
     type: ClassVar[str] = "step"
     run_id: int
+    station: str
     index: int
     commanded_rate_dps: float
     n_samples: int

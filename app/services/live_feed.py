@@ -29,6 +29,7 @@ from app.services.hub_events import (
     StationSnapshot,
     StationStatus,
     StepStored,
+    from_dict,
 )
 
 LIVE_STATUS_INTERVAL_S = 0.15   # one station framework's figure: smooth, and cheap to render
@@ -44,10 +45,10 @@ class _RunLive:
     final: RunFinal | None = None
 
 
-def step_event(message: StepMessage, summary: dict[str, Any]) -> StepStored:
+def step_event(station: str, message: StepMessage, summary: dict[str, Any]) -> StepStored:
     # From the step as stored: its channels are the run header's, read from the database, so
     # a run this server meets mid-way (after a restart, say) is described like any other.
-    return StepStored(run_id=message.run_id, index=message.index,
+    return StepStored(run_id=message.run_id, station=station, index=message.index,
                       commanded_rate_dps=message.commanded_rate_dps,
                       n_samples=message.samples.n_samples,
                       table_rate_mean_dps=summary.get("table_rate_mean_dps"),
@@ -66,6 +67,8 @@ class LiveFeed:
         self.bus = LocalBus()
         self.live_status_interval_s = live_status_interval_s
         self._station_state = station_state
+        # Called with every event this replica originates (app/services/replication.py).
+        self.relay: Callable[[BusEvent], None] | None = None
         self._runs: OrderedDict[int, _RunLive] = OrderedDict()
         # Counts the events published to station topics: a page re-rendered on any station
         # event shares a render started since the event that woke it (app/pages/shared_renders).
@@ -83,35 +86,56 @@ class LiveFeed:
         self.version += 1
         self.bus.publish(("station", station), event)
 
+    def _apply(self, event: BusEvent) -> None:
+        """Keep the run's state for late watchers and publish the event to its topics."""
+        self._publish_station(event.station, event)
+        if isinstance(event, StationOnline):
+            return
+        if isinstance(event, StationStatus):
+            run_id = event.status.get("run_id")
+            if run_id is None:
+                return
+            live = self.run_live(run_id, event.station)
+            if live.station != event.station or live.final is not None:
+                return
+            live.status = event.status
+        else:
+            live = self.run_live(event.run_id, event.station)
+            if isinstance(event, StepStored):
+                live.steps.append(event)
+            elif isinstance(event, RunFinal):
+                live.final = event
+        self.bus.publish(("run", live.run_id), event)
+
+    def _emit(self, event: BusEvent) -> None:
+        self._apply(event)
+        if self.relay is not None:
+            self.relay(event)
+
+    def receive(self, data: dict[str, Any]) -> None:
+        """An event another replica published (its to_dict form): to this one's watchers."""
+        self._apply(from_dict(data))
+
     def on_online(self, station: str, online: bool) -> None:
-        self._publish_station(station, StationOnline(station, online))
+        self._emit(StationOnline(station, online))
 
     def on_status(self, station: str, message: Status) -> dict[str, Any]:
         """Publish a station's status; the status as the snapshot shows it."""
         status = message.model_dump(exclude={"type"})
-        event = StationStatus(station, status)
-        self._publish_station(station, event)
-        if message.run_id is not None:
-            live = self.run_live(message.run_id, station)
-            if live.station == station and live.final is None:
-                live.status = status
-                self.bus.publish(("run", message.run_id), event)
+        self._emit(StationStatus(station, status))
         return status
 
     def on_stored(self, station: str, message: RunStarted | StepMessage | RunFinished,
                   step_summary: dict[str, Any] | None) -> None:
-        live = self.run_live(message.run_id, station)
         event: BusEvent
         if isinstance(message, RunStarted):
             event = RunBegan(message.run_id, station)
         elif isinstance(message, StepMessage):
-            event = step_event(message, step_summary or {})
-            live.steps.append(event)
+            event = step_event(station, message, step_summary or {})
         else:
-            event = live.final = RunFinal(message.run_id, station, message.outcome,
-                                          message.reason, message.steps_total)
-        self._publish_station(station, event)
-        self.bus.publish(("run", message.run_id), event)
+            event = RunFinal(message.run_id, station, message.outcome, message.reason,
+                             message.steps_total)
+        self._emit(event)
 
     def _snapshot(self, to: Topic) -> StationSnapshot | RunSnapshot:
         kind, key = to

@@ -12,7 +12,7 @@ EVENTS = [
     StationOnline("lab-1", True),
     StationStatus("lab-1", {"run_id": 3, "state": "RUN", "packets_rejected": {"crc": 2}}),
     RunBegan(3, "lab-1"),
-    StepStored(3, 0, 10.0, 200, 9.98, {"gyro_z_440": 512.5, "acc_x": None}),
+    StepStored(3, "lab-1", 0, 10.0, 200, 9.98, {"gyro_z_440": 512.5, "acc_x": None}),
     RunFinal(3, "lab-1", "aborted", "e-stop pressed", 2),
 ]
 
