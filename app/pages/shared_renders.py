@@ -21,7 +21,7 @@ from typing import Any
 
 import anyio.to_thread
 
-MAX_ENTRIES = 2048
+MAX_ENTRIES = 512  # a steps fragment with its chart is tens of kB: bounds the memory
 
 
 def _failed(task: asyncio.Task[Any]) -> bool:
