@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import anyio.to_thread
 from fastapi import HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials
 from sqlalchemy.orm import Session
@@ -56,11 +57,13 @@ async def session_user(request: Request, db: Session, settings: Settings,
     """The user logged in by the session cookie; checks the CSRF token on unsafe methods."""
     if not cookie:
         bearer = _bearer(request)
-        if bearer and tokens.authenticate(db, bearer) is not None:
+        if bearer and await anyio.to_thread.run_sync(tokens.authenticate, db, bearer) is not None:
             raise forbidden("API tokens are read-only: this request needs a logged-in user; "
                             + LOGIN_HINT)
         raise NotAuthenticated(f"not logged in: {LOGIN_HINT}", COOKIE_CHALLENGE)
-    user = sessions.resolve(db, cookie)
+    # The queries run in a worker thread: on the event loop they held up every stream and
+    # agent link while they ran (bench load, py-spy).
+    user = await anyio.to_thread.run_sync(sessions.resolve, db, cookie)
     if user is None:
         raise NotAuthenticated("the session has ended (logged out, expired or the account "
                                f"disabled): {LOGIN_HINT}", COOKIE_CHALLENGE)
@@ -90,7 +93,7 @@ async def reader(request: Request, db: Session, settings: Settings, cookie: str 
                  bearer: HTTPAuthorizationCredentials | None, scope: str | None) -> Principal:
     """Anyone who may read: a logged-in user, or an API token (of `scope`, when given)."""
     if bearer is not None:
-        token = tokens.authenticate(db, bearer.credentials)
+        token = await anyio.to_thread.run_sync(tokens.authenticate, db, bearer.credentials)
         if token is None:
             raise NotAuthenticated("unknown or revoked API token",
                                    f'{BEARER_CHALLENGE}, error="invalid_token"')

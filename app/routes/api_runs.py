@@ -1,12 +1,14 @@
 """Runs and their steps: list, detail, start on a station, abort, raw samples download."""
 from __future__ import annotations
 
+import anyio.to_thread
 from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import PlainTextResponse
 
 from app.auth import access
 from app.contracts.rundir import format_step_csv
 from app.deps import HubDep, OperatorUser, Reader, SessionDep
+from app.models import Run
 from app.routes.api_errors import Responses
 from app.routes.api_params import Offset, RecordId, StepIndex
 from app.schemas import Message, RunAbort, RunCreate, RunDetail, RunPublic, RunStatus, StepPublic
@@ -39,11 +41,17 @@ async def create_run(session: SessionDep, hub: HubDep, user: OperatorUser, body:
     its operator."""
     if body.reference_override is not None:
         access.check_role(user, "admin")
-    run = runs.create_run(session, station_name=body.station, device_serial=body.device_serial,
-                          profile_name=body.profile, orientation=body.orientation,
-                          radius_m=body.radius_m, operator=user.username, kind=body.kind,
-                          actor=user.username, reference_override=body.reference_override)
-    session.commit()
+
+    def create() -> Run:  # in a worker thread: database work never holds up the event loop
+        run = runs.create_run(session, station_name=body.station,
+                              device_serial=body.device_serial, profile_name=body.profile,
+                              orientation=body.orientation, radius_m=body.radius_m,
+                              operator=user.username, kind=body.kind, actor=user.username,
+                              reference_override=body.reference_override)
+        session.commit()
+        return run
+
+    run = await anyio.to_thread.run_sync(create)
     return await run_control.start_on_station(session, hub, run)
 
 
