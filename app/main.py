@@ -1,7 +1,8 @@
 """Builds the FastAPI app from Settings: database (migrated), station hub, routers, errors.
 
-Routers: the REST API (/api/v1), the agents' websocket (/agent/ws), login and logout, the
-browser pages (/). A 401 on a page becomes a redirect to the login form.
+Routers: the health probes (/healthz, /readyz), the metrics (/metrics), the REST API
+(/api/v1), the agents' websocket (/agent/ws), login and logout, the browser pages (/). A 401 on
+a page becomes a redirect to the login form.
 """
 from __future__ import annotations
 
@@ -16,10 +17,13 @@ from starlette.exceptions import HTTPException
 
 from app.auth.access import NotAuthenticated
 from app.auth.login_redirect import redirect_to_login
-from app.db import make_engine, make_session_factory, prepare_database
-from app.routes import agent_ws, api_errors, auth, pages
+from app.db import make_engine, make_session_factory, prepare_database, schema_revisions
+from app.pages.shared_renders import SharedRenders
+from app.routes import agent_ws, api_errors, auth, health, metrics, pages
 from app.routes.api import api_router
+from app.security_headers import SecurityHeaders
 from app.services import ServiceError, profiles, stations
+from app.services.metrics import ServerMetrics
 from app.services.station_hub import StationHub
 from app.settings import Settings
 
@@ -58,8 +62,12 @@ def _handle(app: FastAPI, exc_type: type[E],
     app.add_exception_handler(exc_type, call)
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """The app; raises app.db.DatabaseNotReady when the database cannot be used."""
+def create_app(settings: Settings | None = None, *, replicate: bool = False) -> FastAPI:
+    """The app; raises app.db.DatabaseNotReady when the database cannot be used.
+
+    `replicate` (what `wimucal serve` asks for): on PostgreSQL, join the other server
+    replicas (app/services/replication.py) while the app runs. In-process test clients,
+    which may run one app's lifespan on several event loops, leave it off."""
     settings = settings or Settings()
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     engine = make_engine(settings.database_url)
@@ -72,8 +80,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         session.commit()
 
     @asynccontextmanager
-    async def lifespan(_app: FastAPI):
+    async def lifespan(app: FastAPI):
+        await app.state.hub.start()  # on PostgreSQL: joins the other replicas
         yield
+        await app.state.hub.stop()
         engine.dispose()
 
     app = FastAPI(title="wimucal", version="1", openapi_tags=OPENAPI_TAGS, lifespan=lifespan,
@@ -82,11 +92,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = session_factory
-    app.state.hub = StationHub(session_factory)
+    app.state.schema_head = schema_revisions(engine, settings.database_url)[1]
+    app.state.metrics = ServerMetrics()
+    app.state.hub = StationHub(session_factory, metrics=app.state.metrics,
+                               replicas_url=settings.database_url if replicate else "")
+    app.state.shared_renders = SharedRenders()
     _handle(app, ServiceError, _service_error)
     _handle(app, RequestValidationError, api_errors.validation_error)
     _handle(app, HTTPException, api_errors.http_error)
     _handle(app, NotAuthenticated, redirect_to_login)
+    app.add_middleware(SecurityHeaders, tls=settings.serves_tls)
+    app.include_router(health.router)
+    app.include_router(metrics.router)
     app.include_router(api_router)
     app.include_router(agent_ws.router)
     app.include_router(auth.router)

@@ -10,13 +10,14 @@ from fastapi.responses import JSONResponse
 
 from app.contracts import schemas
 from app.contracts.protocol import PROTOCOL_VERSION
+from app.deps import HubDep
 
 router = APIRouter()
 
 
 @router.websocket("/agent/ws")
-async def serve_agent(websocket: WebSocket) -> None:
-    await websocket.app.state.hub.serve_agent(websocket)
+async def serve_agent(websocket: WebSocket, hub: HubDep) -> None:
+    await hub.serve_agent(websocket)
 
 
 @router.get("/agent/schemas", include_in_schema=False)
