@@ -7,6 +7,10 @@ The schema itself is created only by the Alembic migrations in migrations/. Raw 
 `step_samples`, apart from the per-step summary people query ("raw data are attachments, not
 measurements"). Calibrations are never updated except for the `qa_state` cache of their latest
 review event; the review events are the history.
+
+Over 300 lines on purpose: the whole schema in one module, in the migrations' order, so a
+reviewer checks a migration against one file and every relationship resolves without imports
+between model modules.
 """
 from __future__ import annotations
 

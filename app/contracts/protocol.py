@@ -10,17 +10,22 @@ A step's samples travel as base64 of little-endian arrays (`Samples`): float64 t
 rates, and the codes in row-major (sample, channel) order as int16 when they fit (every WIMU
 channel does), else int32. For a quick-profile step that is ~35 % smaller than JSON lists and
 decodes ~3x faster (docs/agent-protocol.md, "Sizes").
+
+Over 300 lines on purpose: every message a third-party agent must implement is here, in the
+order docs/agent-protocol.md gives them, so the two read side by side; the JSON rules live in
+`strict_json`.
 """
 from __future__ import annotations
 
 import base64
 import binascii
-import json
-import math
 from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+
+from app.contracts import strict_json
+from app.contracts.strict_json import INT64_MAX
 
 PROTOCOL_VERSION = 1
 # A step of 60 000 samples x 13 channels is ~5.4 MB of base64; 8 MiB leaves room for the rest.
@@ -32,8 +37,6 @@ MAX_TEXT_CHARS = 2_000  # reasons, error messages, names
 # A run.json header is 3 levels deep; 32 leaves room and keeps every later encoder (the JSON
 # columns, the live feed) far from Python's recursion limit.
 MAX_NESTING_DEPTH = 32
-# Integers beyond 64 bits fit no database column a message ends up in (packet counts, ids).
-INT64_MIN, INT64_MAX = -2**63, 2**63 - 1
 
 # Close codes the server uses when it ends a connection (RFC 6455 leaves 4000-4999 to apps).
 CLOSE_BAD_TOKEN = 4001        # unknown or revoked station token: fatal for the agent
@@ -333,57 +336,6 @@ def _describe(exc: ValidationError, limit: int = 3) -> str:
     return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
 
 
-class _Refused(Exception):
-    """Raised from inside json.loads by the hooks below; becomes a ProtocolError."""
-
-
-def _refuse_constant(name: str) -> None:
-    # PostgreSQL's JSON columns refuse NaN and Infinity: a message holding one could never be
-    # stored, and the agent would resend it forever.
-    raise _Refused(f"{name} is not a number JSON allows; every number must be finite")
-
-
-def _finite_float(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):  # 1e400 overflows to infinity
-        raise _Refused(f"{text[:40]} overflows a 64-bit float; every number must be finite")
-    return value
-
-
-def _bounded_int(digits: str) -> int:
-    # Checked on the text, before int(): a 5000-digit integer costs nothing to refuse.
-    value = int(digits) if len(digits) <= 20 else None
-    if value is None or not INT64_MIN <= value <= INT64_MAX:
-        raise _Refused(f"an integer of {len(digits.lstrip('-'))} digits is beyond 64 bits")
-    return value
-
-
-def _check_depth(data: Any) -> None:
-    pending = [(data, 1)]
-    while pending:
-        value, depth = pending.pop()
-        if depth > MAX_NESTING_DEPTH:
-            raise _Refused(f"nested deeper than {MAX_NESTING_DEPTH} levels")
-        children = value.values() if isinstance(value, dict) else \
-            value if isinstance(value, list) else ()
-        pending.extend((child, depth + 1) for child in children
-                       if isinstance(child, (dict, list)))
-
-
-def _load_json(frame: str) -> Any:
-    try:
-        data = json.loads(frame, parse_constant=_refuse_constant, parse_float=_finite_float,
-                          parse_int=_bounded_int)
-        _check_depth(data)
-    except json.JSONDecodeError as exc:
-        raise ProtocolError(f"not valid JSON ({exc.msg} at position {exc.pos})") from None
-    except RecursionError:
-        raise ProtocolError(f"nested deeper than {MAX_NESTING_DEPTH} levels") from None
-    except _Refused as exc:
-        raise ProtocolError(str(exc)) from None
-    return data
-
-
 def _parse(frame: str | bytes, adapter: TypeAdapter[Any], types: str) -> Any:
     if isinstance(frame, (bytes, bytearray, memoryview)):
         raise ProtocolError("expected a JSON text frame, got a binary frame")
@@ -391,7 +343,10 @@ def _parse(frame: str | bytes, adapter: TypeAdapter[Any], types: str) -> Any:
     if size > MAX_MESSAGE_BYTES:
         raise ProtocolError(f"message of {size} bytes exceeds the limit of "
                             f"{MAX_MESSAGE_BYTES} bytes", "too_large")
-    data = _load_json(frame)
+    try:
+        data = strict_json.loads(frame, MAX_NESTING_DEPTH)
+    except ValueError as exc:
+        raise ProtocolError(str(exc)) from None
     if not isinstance(data, dict) or "type" not in data:
         raise ProtocolError(f"expected a JSON object with a 'type' field, one of: {types}")
     try:
