@@ -280,6 +280,9 @@ class SensorModel:
         self._walk_rng = np.random.default_rng(walk_seed)
         self._bias_walk_lsb = np.zeros(len(CHANNEL_NAMES))
         self._last_t_s: float | None = None
+        # The walk of every output at each sample of the last `sample` call, (n, 13) lsb: the
+        # truth a Monte Carlo grades a run-mean bias against (nothing in the model reads it).
+        self.last_walk_lsb = np.zeros((0, len(CHANNEL_NAMES)))
 
     @property
     def bias_walk_lsb(self) -> np.ndarray:
@@ -331,6 +334,7 @@ class SensorModel:
         steps = (self._walk_rng.standard_normal((t_s.shape[0], len(CHANNEL_NAMES)))
                  * np.sqrt(dt_s)[:, None] * self._params.bias_walk_lsb_per_rts)
         walk = self._bias_walk_lsb + np.cumsum(steps, axis=0)
+        self.last_walk_lsb = walk
         if t_s.shape[0]:
             self._bias_walk_lsb = walk[-1].copy()
             self._last_t_s = float(max(t_s[-1], previous))

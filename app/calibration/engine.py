@@ -1,8 +1,9 @@
 """The calibration of one run: every channel the stimulus excites, step by step to a line.
 
 The order follows the method: stimulus of each step, step statistics with glitch screening and
-saturation, linear range, weighted line, figures of merit, noise of the zero-stimulus dwell;
-then the figures that compare channels (cross-axis, gain ratio of the two gyro outputs).
+saturation, linear range, the line with the bias followed in time (drift.py, walk.py), figures
+of merit, the uncertainty budget (budget.py), noise of the zero-stimulus dwell; then the figures
+that compare channels (cross-axis, gain ratio of the two gyro outputs).
 """
 from __future__ import annotations
 
@@ -23,8 +24,16 @@ from app.contracts.calibration import (
 )
 from app.contracts.rundir import RunData
 
+from .budget import channel_budgets, station_settings
 from .datasheet import channel_axis_family, datasheet_conversion
-from .fit import LineFit, wls_line
+from .drift import (
+    detrended_means,
+    drift_record,
+    fit_drift,
+    poor_fit_flag,
+    run_temperature,
+    step_mid_times_s,
+)
 from .linear_range import (
     DEFAULT_SLOPE_THRESHOLD,
     LinearRange,
@@ -36,7 +45,7 @@ from .noise import allan_noise
 from .step_stats import StepStats, glitch_mask, step_statistics
 from .stimulus import STIMULUS_KIND, STIMULUS_UNIT, step_stimulus
 
-ALGORITHM_VERSION = "wimucal-cal/1"
+ALGORITHM_VERSION = "wimucal-cal/2"
 METHODS = ("robust", "slope")
 MIN_STEPS = 3
 # A gyro output's axis and range are both in its name; these are the two ranges.
@@ -71,8 +80,8 @@ def run_stimuli(run: RunData) -> tuple[np.ndarray, list[str]]:
 
 
 def find_linear_range(x: np.ndarray, stats: list[StepStats], method: str,
-                      threshold: float | None) -> LinearRange:
-    y = np.array([s.mean_lsb for s in stats])
+                      threshold: float | None, run: RunData) -> LinearRange:
+    y = detrended_means(run, x, np.array([s.mean_lsb for s in stats]))
     sigma = np.array([s.stderr_lsb for s in stats])
     saturated = np.array([s.saturated for s in stats])
     usable = np.array([s.n >= 2 and np.isfinite(s.stderr_lsb) and s.stderr_lsb > 0 for s in stats])
@@ -97,8 +106,7 @@ def zero_dwell(x: np.ndarray, codes: list[np.ndarray], in_range: np.ndarray) -> 
 
 
 def step_table(run: RunData, x: np.ndarray, sources: list[str], stats: list[StepStats],
-               fit: LineFit, linear: LinearRange) -> tuple[StepResult, ...]:
-    residual = np.array([s.mean_lsb for s in stats]) - fit.predict(x)
+               residual: np.ndarray, linear: LinearRange) -> tuple[StepResult, ...]:
     return tuple(
         StepResult(index=step.index, stimulus=float(x[i]), stimulus_source=sources[i],
                    mean_lsb=_finite(s.mean_lsb), std_lsb=_finite(s.std_lsb),
@@ -132,7 +140,7 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
     codes = [s.codes[:, column] for s in run.steps]
     stats = step_statistics(codes)
     linear = (borrowed_range(stats, range_of) if range_of is not None
-              else find_linear_range(x, stats, method, threshold))
+              else find_linear_range(x, stats, method, threshold, run))
     used = linear.in_range
     if used.sum() < MIN_STEPS or np.unique(x[used]).size < 2:
         raise CalibrationError(
@@ -140,12 +148,13 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
             f"({int(used.sum())}; need {MIN_STEPS} at two or more stimuli)")
     y = np.array([s.mean_lsb for s in stats])
     sigma = np.array([s.stderr_lsb for s in stats])
-    fit = wls_line(x[used], y[used], sigma[used])
+    fit = fit_drift(run, column, x, stats, used)
     offset = Estimate(fit.offset_lsb, fit.offset_stderr)
     sensitivity = Estimate(fit.sensitivity, fit.sensitivity_stderr)
     range_min, range_max = float(x[used].min()), float(x[used].max())
-    nonlinearity = nonlinearity_pct_fs(y[used] - fit.predict(x[used]), fit.sensitivity,
-                                       range_min, range_max)
+    # Off the line with the bias of the step's own time: drift is not nonlinearity.
+    residual = y - fit.sensitivity * x - fit.bias_at(step_mid_times_s(run))
+    nonlinearity = nonlinearity_pct_fs(residual[used], fit.sensitivity, range_min, range_max)
     asymmetry = asymmetry_pct(x[used], y[used], sigma[used])
     nominal = datasheet_conversion(name)
     bias = None
@@ -158,11 +167,13 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
     noise = (allan_noise((dwell - dwell.mean()) / fit.sensitivity, sample_rate_hz, channel.unit)
              if dwell is not None and fit.sensitivity != 0 else None)
     radius = None
-    if run.header["stimulus"] == "centripetal":
-        tolerance_m = (radius_tolerance_m if radius_tolerance_m is not None
-                       else run.header.get("radius_tolerance_m"))
-        if tolerance_m is not None:
-            radius = radius_share(sensitivity, float(run.header["radius_m"]), float(tolerance_m))
+    settings = station_settings(run.header, radius_tolerance_m)
+    radius_m = run.header.get("radius_m") if run.header["stimulus"] == "centripetal" else None
+    if radius_m:
+        radius = radius_share(sensitivity, float(radius_m), settings["radius_tolerance_m"])
+    budgets = channel_budgets(run.header["stimulus"], sensitivity, offset, channel.unit,
+                              settings, float(radius_m) if radius_m else None)
+    flag = poor_fit_flag(fit)
     return ChannelCalibration(
         channel=name, unit=channel.unit, kind=channel.kind, stimulus=run.header["stimulus"],
         role=CROSS_AXIS, method=method,
@@ -179,8 +190,9 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
         chi2=float(fit.chi2), dof=fit.dof, n_steps_used=int(used.sum()),
         steps_excluded=tuple(ExcludedStep(run.steps[i].index, reason)
                              for i, reason in sorted(linear.excluded.items())),
-        steps=step_table(run, x, sources, stats, fit, linear), bias=bias, noise=noise,
-        radius=radius,
+        steps=step_table(run, x, sources, stats, residual, linear), bias=bias, noise=noise,
+        radius=radius, drift=drift_record(fit), temperature=run_temperature(run),
+        budgets=budgets, flags=(flag,) if flag else (),
         sample_rate_hz=sample_rate_hz,
         range_from_channel=range_of.channel if range_of is not None else None,
         algorithm_version=ALGORITHM_VERSION)
@@ -220,7 +232,7 @@ def compare_channels(run: RunData,
             if reference is not None:
                 share = ratio(c.sensitivity_estimate, reference.sensitivity_estimate)
                 cross_axis = CrossAxis(100 * share.value, 100 * share.stderr, reference.channel)
-            compared[i] = c.replace(bias=None, noise=None, nonlinearity_pct_fs=None,
+            compared[i] = c.replace(bias=None, noise=None, nonlinearity_pct_fs=None, budgets=(),
                                     nonlinearity_rms_pct_fs=None, asymmetry_pct=None,
                                     asymmetry_stderr=None, cross_axis_pct=cross_axis)
     by_name = {c.channel: i for i, c in enumerate(compared)}

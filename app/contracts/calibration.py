@@ -5,7 +5,9 @@ queryable columns, and reads it back with `from_dict()`; pages, the export and `
 its attributes. The record never holds NaN or infinity: the engine gives None where a figure
 does not exist (a step too short for a spread, a channel with no own range), so the JSON form
 round-trips exactly. `FORMAT` names the record's layout: a record read back without one is of
-the first layout, which this one extends only with defaulted fields.
+the first layout; layout 2 adds, as defaulted fields, the drift model's figures (`drift`), the
+temperature during the run (`temperature`), the GUM uncertainty budgets (`budgets`) and QA
+flags (`flags`). `from_dict` reads both; a layout it does not know is refused.
 
 The conversion it carries (`model`): physical = (code - zero_offset_lsb) / sensitivity, about
 the sensor's own positive axis, in `unit`, valid from range_min to range_max
@@ -19,7 +21,9 @@ from typing import Any, Literal
 
 from pydantic import TypeAdapter
 
-FORMAT = "wimucal-channel-calibration/1"
+Format = Literal["wimucal-channel-calibration/1", "wimucal-channel-calibration/2"]
+FORMATS: tuple[Format, ...] = ("wimucal-channel-calibration/1", "wimucal-channel-calibration/2")
+FORMAT: Format = FORMATS[-1]
 # A channel's role in its run: its sensing axis was on the stimulus (conversion values), or it
 # was perpendicular (its slope is the cross-axis sensitivity).
 Role = Literal["aligned", "cross-axis"]
@@ -119,6 +123,51 @@ class GainRatio:
 
 
 @dataclass(frozen=True)
+class Drift:
+    """The bias as the fit followed it (app/calibration/walk.py): a random walk (REML) plus,
+    where the temperature channel moved enough, a temperature coefficient and the bias
+    referred to 25 degC."""
+
+    walk_lsb_per_rts: float
+    birge_ratio: float | None           # sqrt(chi2/dof); standard errors scaled by max(1, it)
+    tempco_lsb_per_degC: Estimate | None = None
+    offset_25c_lsb: Estimate | None = None
+    model: str = "bias random walk (REML) and GLS over step means and zero-rate windows"
+
+
+@dataclass(frozen=True)
+class Temperature:
+    """The temperature channel over the run's steps, by the datasheet line (docs/hardware.md)."""
+
+    mean_degC: float
+    min_degC: float
+    max_degC: float
+
+
+@dataclass(frozen=True)
+class BudgetComponent:
+    """One line of a GUM budget: a standard uncertainty of the quantity, in its unit."""
+
+    source: str
+    type: Literal["A", "B"]
+    standard_uncertainty: float
+    basis: str                          # where it comes from (fit, station setting, ...)
+
+
+@dataclass(frozen=True)
+class Budget:
+    """A quantity's uncertainty budget: components, combined (root sum of squares) and
+    expanded with coverage factor k."""
+
+    quantity: str                       # a record field: sensitivity, zero_offset_lsb, ...
+    unit: str
+    components: tuple[BudgetComponent, ...]
+    combined_standard: float
+    coverage_factor: float
+    expanded: float
+
+
+@dataclass(frozen=True)
 class Model:
     """How to apply the values: the direction and the formula, for a reader of the JSON."""
 
@@ -160,8 +209,12 @@ class ChannelCalibration:
     cross_axis_pct: CrossAxis | None = None
     gain_ratio_440_2000: GainRatio | None = None
     model: Model = field(default_factory=Model)
+    drift: Drift | None = None
+    temperature: Temperature | None = None
+    budgets: tuple[Budget, ...] = ()
+    flags: tuple[str, ...] = ()             # for QA: a poor fit, never a silent pass
     algorithm_version: str = "wimucal-cal/1"
-    format: str = FORMAT
+    format: Format = FORMAT
 
     @property
     def sensitivity_unit(self) -> str:
@@ -170,6 +223,9 @@ class ChannelCalibration:
     @property
     def sensitivity_estimate(self) -> Estimate:
         return Estimate(self.sensitivity, self.sensitivity_stderr)
+
+    def budget(self, quantity: str) -> Budget | None:
+        return next((b for b in self.budgets if b.quantity == quantity), None)
 
     def replace(self, **changes: Any) -> ChannelCalibration:
         return dataclasses.replace(self, **changes)
@@ -182,7 +238,11 @@ class ChannelCalibration:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ChannelCalibration:
-        """A record from its JSON form; ValueError saying what does not fit."""
+        """A record from its JSON form (layout 1 or 2); ValueError saying what does not fit."""
+        layout = data.get("format", FORMAT) if isinstance(data, dict) else None
+        if layout not in FORMATS:
+            raise ValueError(f"calibration record format {layout!r}: expected one of "
+                             f"{', '.join(FORMATS)}")
         record: ChannelCalibration = _ADAPTER.validate_python(data)
         return record
 

@@ -30,7 +30,7 @@ from app.models import (
     UnitCalibration,
     UnitCalibrationReview,
 )
-from app.services import Invalid, audit, certificates, intervals
+from app.services import Invalid, audit, certificates, intervals, uncertainty
 
 CURSOR_PREFIX = "review:"
 UNIT_CURSOR_PREFIX = "unit-review:"
@@ -39,7 +39,10 @@ MAX_PAGE = 1000
 FIELDS = ("record_id", "event", "reviewed_at", "reviewer", "comment", "calibration_id",
           "device_serial", "device_model", "channel", "unit", "role", "version", "method",
           "threshold", "algorithm_version", "sensitivity", "sensitivity_stderr", "zero_offset_lsb",
-          "zero_offset_stderr", "range_min", "range_max", "nonlinearity_pct_fs",
+          "zero_offset_stderr", "sensitivity_combined_standard", "sensitivity_expanded_k2",
+          "sensitivity_from_radius", "zero_offset_expanded_k2", "fit_flags",
+          "bias_walk_lsb_per_rts", "temperature_mean_degC", "temperature_min_degC",
+          "temperature_max_degC", "range_min", "range_max", "nonlinearity_pct_fs",
           "asymmetry_pct", "calibrated_at", "run_id", "run_kind", "run_created_at",
           "station", "profile", "orientation", "radius_m", "limits_version",
           "certificate_number", "recalibration_interval_days", "recalibration_due_on")
@@ -90,6 +93,17 @@ def _record(session: Session, table: list[RecalibrationInterval], review: Calibr
         "sensitivity_stderr": calibration.sensitivity_stderr,
         "zero_offset_lsb": calibration.zero_offset_lsb,
         "zero_offset_stderr": calibration.zero_offset_stderr,
+        "sensitivity_combined_standard": uncertainty.standard(record, "sensitivity"),
+        "sensitivity_expanded_k2": uncertainty.expanded(record, "sensitivity"),
+        "sensitivity_from_radius": record.radius.sensitivity_stderr_from_radius
+        if record.radius else None,
+        "zero_offset_expanded_k2": uncertainty.expanded(record, "zero_offset_lsb"),
+        # Never a silent pass: a poor fit's flag travels with the values.
+        "fit_flags": "; ".join(record.flags) or None,
+        "bias_walk_lsb_per_rts": record.drift.walk_lsb_per_rts if record.drift else None,
+        "temperature_mean_degC": record.temperature.mean_degC if record.temperature else None,
+        "temperature_min_degC": record.temperature.min_degC if record.temperature else None,
+        "temperature_max_degC": record.temperature.max_degC if record.temperature else None,
         "range_min": record.range_min, "range_max": record.range_max,
         "nonlinearity_pct_fs": calibration.nonlinearity_pct_fs,
         "asymmetry_pct": record.asymmetry_pct,

@@ -13,7 +13,7 @@ from tests.app.calibration.montecarlo import make_unit, simulate_run
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     truth, _ = make_unit(11)
-    run, _ = simulate_run(truth, 11)
+    run = simulate_run(truth, 11).run
     path = tmp_path_factory.mktemp("runs") / "run"
     header = {k: v for k, v in run.header.items()}
     header["channels"] = [{"name": c.name, "kind": c.kind, "unit": c.unit} for c in run.channels]

@@ -17,7 +17,7 @@ ARCHITECTURE_FIELDS = {"channel", "unit", "zero_offset_lsb", "zero_offset_stderr
 @pytest.fixture(scope="module")
 def unit_run():
     truth, _ = make_unit(7)
-    run, _ = simulate_run(truth, 7)
+    run = simulate_run(truth, 7).run
     return truth, run
 
 

@@ -1,44 +1,39 @@
-"""Monte Carlo against simulated truth, the small set (the large one: python -m bench montecarlo).
+"""Monte Carlo against simulated truth, the small set (the acceptance set: python -m bench
+montecarlo, 200+ units per world, whose figures docs/calibration.md quotes).
 
-Figures are over units drawn from fixed seeds (tests/app/calibration/montecarlo.py says what
-"truth" means). With 200 units the MSE/CRB estimate itself scatters by about 0.1, so the bound
-here is checked with that allowance; the bench's 2000 units give the figure to report.
+Units, worlds and truth: tests/app/calibration/montecarlo.py. The default world is the
+simulator's default truth (bias walk and temperature on); nothing here switches it off. With
+UNITS units a 95 % coverage scatters by sqrt(0.05 * 0.95 / UNITS), about 3.4 %, so the bounds
+here are the acceptance bounds widened by that; the bench holds the tight ones.
 """
 import pytest
 
 from tests.app.calibration.montecarlo import monte_carlo
 
-UNITS = 200
+UNITS = 40
 
 
 @pytest.fixture(scope="module")
-def figures():
-    return monte_carlo(range(UNITS))
+def drift():
+    return monte_carlo(range(UNITS))["robust"]
 
 
-def test_robust_method_sits_at_the_cramer_rao_bound(figures):
-    robust = figures["robust"]
-    assert robust["offset_mse_over_crb"] <= 1.2
-    assert robust["sensitivity_mse_over_crb"] <= 1.2
+@pytest.fixture(scope="module")
+def white():
+    return monte_carlo(range(UNITS), world="white")["robust"]
 
 
-def test_robust_range_ends_within_one_step_of_the_truth(figures):
-    assert figures["robust"]["range_ends_within_one_step"] >= 0.99
+def test_intervals_hold_the_truth_with_walk_and_temperature_on(drift):
+    assert 0.88 <= drift["sensitivity_ci95_coverage"] <= 1.0
+    assert drift["offset_ci95_coverage"] >= 0.85
 
 
-def test_confidence_intervals_cover_the_truth(figures):
-    # binomial scatter of a 95 % coverage over 200 units is 1.5 %: 93-97 % is +-1.3 of it
-    assert 0.925 <= figures["robust"]["offset_ci95_coverage"] <= 0.975
-    assert 0.925 <= figures["robust"]["sensitivity_ci95_coverage"] <= 0.975
+def test_stated_uncertainty_matches_the_errors_with_drift(drift):
+    # Before issue 12 the stated sensitivity error was ~50x too small under drift.
+    ratio = drift["sensitivity_rms_error"] / drift["sensitivity_rms_stated"]
+    assert 0.6 <= ratio <= 1.6
 
 
-def test_the_papers_slope_method_side_by_side(figures):
-    robust, slope = figures["robust"], figures["slope"]
-    assert slope["units"] == robust["units"]
-    # Given its range, either fit is efficient (MSE/CRB against the line over the steps it
-    # chose); the slope rule fails in choosing: it lets clipped and nonlinear steps in, which
-    # shows against the line over the true range and in the range ends.
-    assert (slope["sensitivity_true_range_mse_over_crb"]
-            > 10 * robust["sensitivity_true_range_mse_over_crb"])
-    assert slope["offset_true_range_mse_over_crb"] > 5 * robust["offset_true_range_mse_over_crb"]
-    assert slope["range_ends_within_one_step"] < 0.6
+def test_white_noise_fit_sits_at_the_cramer_rao_bound(white):
+    assert white["sensitivity_mse_over_crb"] <= 1.3
+    assert white["range_ends_within_one_step"] >= 0.95

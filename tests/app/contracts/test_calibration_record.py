@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from app.contracts.calibration import FORMAT, ChannelCalibration
+from app.contracts.calibration import FORMAT, FORMATS, ChannelCalibration
 
 FINITE = st.floats(allow_nan=False, allow_infinity=False, width=64)
 TEXT = st.text(max_size=12)
@@ -58,3 +58,18 @@ def test_a_record_of_the_first_layout_reads(record):
 def test_from_dict_says_what_does_not_fit():
     with pytest.raises(ValueError, match="sensitivity"):
         ChannelCalibration.from_dict({"channel": "gyro_z_440", "sensitivity": "steep"})
+
+
+@given(strategy_for(ChannelCalibration))
+def test_a_stored_layout_1_record_reads_without_the_drift_fields(record):
+    stored = record.to_dict()
+    for name in ("drift", "temperature", "budgets", "flags"):
+        del stored[name]
+    stored["format"] = FORMATS[0]
+    read = ChannelCalibration.from_dict(stored)
+    assert read.format == FORMATS[0] and read.budgets == () and read.drift is None
+
+
+def test_an_unknown_layout_is_refused_by_name():
+    with pytest.raises(ValueError, match="wimucal-channel-calibration/9"):
+        ChannelCalibration.from_dict({"format": "wimucal-channel-calibration/9"})
