@@ -102,6 +102,46 @@ def static(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
     return (PlannedStep(0.0, STATIC_DWELL_S),)
 
 
+def interleaved(rates_dps: list[float], zero_every: int) -> list[float]:
+    """Magnitudes in the order given, each as a +/- pair (alternating which sign leads), with a
+    return to zero after every `zero_every` pairs: neighbouring steps in time are far apart in
+    rate, so a drift in time does not line up with the stimulus (a monotonic staircase turns
+    drift straight into slope), and the zero dwells follow the bias through the run."""
+    order: list[float] = []
+    for k, rate in enumerate(rates_dps):
+        order += [rate, -rate] if k % 2 == 0 else [-rate, rate]
+        if (k + 1) % zero_every == 0 and k + 1 < len(rates_dps):
+            order.append(0.0)
+    return order
+
+
+def gyrdrift(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
+    """gyrfine's rates (+-25..+-500 deg/s, 3 s each) as interleaved +/- pairs with a 3 s return
+    to zero after every 4 pairs, framed by 10 s zero dwells."""
+    order = interleaved([float(r) for r in range(25, 501, 25)], zero_every=4)
+    return (PlannedStep(0.0, 10.0),
+            *(PlannedStep(rate, 3.0) for rate in order),
+            PlannedStep(0.0, 10.0))
+
+
+# The designed table (bench/bench_steps.py): with the bias walking, the sensitivity is best
+# read from +/- pairs at the top of the linear range, each pair short enough that the walk
+# between its halves stays below the white noise of its means; a few lower rates keep the
+# linear range and its nonlinearity measurable, and returns to zero follow the bias.
+DESIGNED_TOP_DPS = 400.0
+DESIGNED_LOW_DPS = (100.0, 200.0, 300.0)
+
+
+def gyrdesign(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
+    """Designed against drift, within gyrfine's table time: +-100, +-200, +-300 deg/s once and
+    +-400 deg/s thirteen times as interleaved pairs of 3 s, a 3 s return to zero after every 4
+    pairs, framed by 10 s zero dwells."""
+    magnitudes = [DESIGNED_TOP_DPS, *DESIGNED_LOW_DPS, *[DESIGNED_TOP_DPS] * 14]
+    order = interleaved(magnitudes, zero_every=4)
+    return (PlannedStep(0.0, 10.0), *(PlannedStep(rate, 3.0) for rate in order),
+            PlannedStep(0.0, 10.0))
+
+
 def quick(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
     """A short profile for demos and tests."""
     return _rate_table([-300.0, -200.0, -100.0, 100.0, 200.0, 300.0], dwell_s=1.0,
@@ -169,6 +209,8 @@ PROFILES: dict[str, Profile] = {p.name: p for p in (
     Profile("quick", "quick", "rate", False, quick),
     Profile("unitrate", "unitrate", "rate", False, unitrate),
     Profile("static", "static", "static", False, static),
+    Profile("gyrdrift", "gyrdrift", "rate", False, gyrdrift),
+    Profile("gyrdesign", "gyrdesign", "rate", False, gyrdesign),
 )}
 
 

@@ -38,6 +38,7 @@ from app.calibration.step_stats import PINNED_FRACTION
 from app.calibration.walk import REFERENCE_TEMP_DEGC
 from app.contracts.channels import CHANNELS
 from app.contracts.orientation import Mount
+from app.contracts.profiles import PROGRAM_ACCEL_DPS2, PROGRAM_SETTLE_S
 from app.contracts.rundir import Channel, RunData, StepData
 
 CHANNEL = "gyro_z_440"
@@ -48,6 +49,27 @@ ZERO_SAMPLES = 2000               # 10 s at 200 Hz, the stored profiles' zero dw
 GAP_S = 1.0                       # ramp and settle between steps
 RATES_DPS = np.array([0.0, *np.arange(-700.0, 701.0, 25.0)[np.arange(-700, 701, 25) != 0], 0.0])
 WORLDS = ("drift", "white")
+
+
+@dataclass(frozen=True)
+class StepPlan:
+    """A step table as the simulation runs it: rates, samples per step, the gap before each."""
+
+    rates_dps: np.ndarray
+    samples: np.ndarray
+    gap_s: np.ndarray
+
+    @classmethod
+    def of_profile(cls, steps) -> StepPlan:
+        """From app.contracts.profiles PlannedSteps: ramps at PROGRAM_ACCEL_DPS2, settle."""
+        rates = np.array([s.commanded_rate_dps for s in steps])
+        ramps_s = np.abs(np.diff(rates, prepend=0.0)) / PROGRAM_ACCEL_DPS2 + PROGRAM_SETTLE_S
+        return cls(rates, np.array([round(s.dwell_s * SAMPLE_RATE_HZ) for s in steps]), ramps_s)
+
+
+# The paper's monotonic staircase, 3 s steps, 10 s zero dwells.
+STAIRCASE = StepPlan(RATES_DPS, np.where(RATES_DPS == 0, ZERO_SAMPLES, SAMPLES_PER_STEP),
+                     np.full(RATES_DPS.size, GAP_S))
 GLITCH_P = 1e-3
 RAIL_MAX_CODE = 4095
 
@@ -92,16 +114,17 @@ class SimulatedRun:
     drift_lsb: list[np.ndarray]     # per step, per sample: temperature term + walk
 
 
-def simulate_run(truth: UnitTruth, seed: int, world: str = "drift") -> SimulatedRun:
-    """A rate run at RATES_DPS, the temperature rising from power-on at t = 0."""
+def simulate_run(truth: UnitTruth, seed: int, world: str = "drift",
+                 plan: StepPlan = STAIRCASE) -> SimulatedRun:
+    """A rate run of `plan`, the temperature rising from power-on at t = 0."""
     model = SensorModel(truth, SAMPLE_RATE_HZ, seed=seed)
     glitch_rng = np.random.default_rng([seed, 2])
-    sizes = np.where(RATES_DPS == 0, ZERO_SAMPLES, SAMPLES_PER_STEP)
-    starts_s = np.concatenate(([0.0], np.cumsum(sizes[:-1] / SAMPLE_RATE_HZ + GAP_S)))
+    sizes = plan.samples
+    starts_s = np.cumsum(plan.gap_s + np.concatenate(([0.0], sizes[:-1] / SAMPLE_RATE_HZ)))
     # All steps sampled in one call: one sample() per run is fast.
     t_s = np.concatenate([s + np.arange(n) / SAMPLE_RATE_HZ for s, n in zip(starts_s, sizes,
                                                                             strict=True)])
-    rate_dps = np.repeat(RATES_DPS, sizes)
+    rate_dps = np.repeat(plan.rates_dps, sizes)
     temp_degC = truth.temperature_degC(t_s) if world == "drift" else np.full(t_s.size, 25.0)
     omega, force, field = kinematics(Mount.parse("+z"), 0.0, 0.0, np.zeros(t_s.size), rate_dps,
                                      np.zeros(t_s.size))
@@ -115,7 +138,7 @@ def simulate_run(truth: UnitTruth, seed: int, world: str = "drift") -> Simulated
     inputs = model.channel_inputs(omega[first], force[first], field[first],
                                   np.full(sizes.size, 25.0))
     cuts = np.cumsum(sizes)[:-1]
-    steps = [StepData(i, float(RATES_DPS[i]), t, r, c) for i, (t, r, c) in enumerate(zip(
+    steps = [StepData(i, float(plan.rates_dps[i]), t, r, c) for i, (t, r, c) in enumerate(zip(
         np.split(t_s, cuts), np.split(rate_dps, cuts), np.split(codes, cuts), strict=True))]
     header = {"stimulus": "rate", "sample_rate_hz": SAMPLE_RATE_HZ, "aligned_axis": "z",
               "aligned_sign": 1, "radius_m": None, "centripetal_sign": None,
@@ -158,33 +181,34 @@ def quantised_moments(mu_lsb: float, sigma_lsb: float) -> tuple[float, float, fl
     return mean, variance, rail_p
 
 
-def noise_free_steps(truth: UnitTruth, sigma_lsb: float, inputs: np.ndarray):
+def noise_free_steps(truth: UnitTruth, sigma_lsb: float, inputs: np.ndarray, plan: StepPlan):
     """(true range mask, noise-free means, true standard errors) of CHANNEL's steps."""
     ch = truth.channels[CHANNEL]
     mu = ch.offset_lsb + ch.sensitivity_lsb_per_unit * inputs + ch.cubic_lsb_per_unit3 * inputs ** 3
     moments = [quantised_moments(m, sigma_lsb) for m in mu]
     mean = np.array([m[0] for m in moments])
-    sizes = np.where(RATES_DPS == 0, ZERO_SAMPLES, SAMPLES_PER_STEP)
-    sigma = np.sqrt(np.array([m[1] for m in moments]) / sizes)
+    sigma = np.sqrt(np.array([m[1] for m in moments]) / plan.samples)
     saturated = np.array([m[2] >= PINNED_FRACTION for m in moments])
     usable = sigma > 0
-    true_range = robust_linear_range(RATES_DPS, mean, np.where(usable, sigma, 1.0), saturated,
+    true_range = robust_linear_range(plan.rates_dps, mean, np.where(usable, sigma, 1.0), saturated,
                                      usable & ~saturated).in_range
     return true_range, mean, sigma
 
 
-def _end_offsets(used: np.ndarray, true_range: np.ndarray) -> tuple[int, int]:
+def _end_offsets(rates_dps: np.ndarray, used: np.ndarray,
+                 true_range: np.ndarray) -> tuple[int, int]:
     """Steps between the estimated and the true range ends, in sweep order."""
-    order = np.argsort(RATES_DPS, kind="stable")
-    rank = {x: i for i, x in enumerate(np.unique(RATES_DPS[order]))}
-    ends = [(rank[RATES_DPS[m].min()], rank[RATES_DPS[m].max()]) for m in (used, true_range)]
+    rank = {x: i for i, x in enumerate(np.unique(rates_dps))}
+    ends = [(rank[rates_dps[m].min()], rank[rates_dps[m].max()]) for m in (used, true_range)]
     return abs(ends[0][0] - ends[1][0]), abs(ends[0][1] - ends[1][1])
 
 
-def run_unit(seed: int, methods=("robust",), world: str = "drift") -> list[UnitResult]:
+def run_unit(seed: int, methods=("robust",), world: str = "drift",
+             plan: StepPlan = STAIRCASE) -> list[UnitResult]:
     truth, sigma_lsb = make_unit(seed, world)
-    sim = simulate_run(truth, seed, world)
-    true_range, true_mean, true_sigma = noise_free_steps(truth, sigma_lsb, sim.inputs)
+    sim = simulate_run(truth, seed, world, plan)
+    rates = plan.rates_dps
+    true_range, true_mean, true_sigma = noise_free_steps(truth, sigma_lsb, sim.inputs, plan)
     walk = truth.channels[CHANNEL].bias_walk_lsb_per_rts
     t_s = np.array([s.t_s.mean() for s in sim.run.steps])
     dur_s = np.array([np.ptp(s.t_s) for s in sim.run.steps])
@@ -192,12 +216,12 @@ def run_unit(seed: int, methods=("robust",), world: str = "drift") -> list[UnitR
     for method in methods:
         cal = calibrate_run(sim.run, method=method, channels=[CHANNEL])[0]
         used = np.array([s.used for s in cal.steps])
-        low, high = _end_offsets(used, true_range)
-        line, covariance = gls_line(RATES_DPS[used], true_mean[used], true_sigma[used] ** 2,
+        low, high = _end_offsets(rates, used, true_range)
+        line, covariance = gls_line(rates[used], true_mean[used], true_sigma[used] ** 2,
                                     t_s[used], dur_s[used], walk)
         # The noise-free code at zero rate plus the drift as drawn, over the range's samples.
         drift = np.concatenate([d for d, u in zip(sim.drift_lsb, used, strict=True) if u])
-        true_offset = float(true_mean[RATES_DPS == 0][0]) + float(drift.mean())
+        true_offset = float(true_mean[rates == 0][0]) + float(drift.mean())
         budgets = {b.quantity: b.expanded for b in cal.budgets}
         results.append(UnitResult(
             seed=seed, method=method, offset_error_lsb=cal.zero_offset_lsb - true_offset,
@@ -237,6 +261,7 @@ def summarise(results: list[UnitResult]) -> dict:
     }
 
 
-def monte_carlo(seeds, methods=("robust",), world: str = "drift") -> dict[str, dict]:
-    results = [r for seed in seeds for r in run_unit(seed, methods, world)]
+def monte_carlo(seeds, methods=("robust",), world: str = "drift",
+                plan: StepPlan = STAIRCASE) -> dict[str, dict]:
+    results = [r for seed in seeds for r in run_unit(seed, methods, world, plan)]
     return {m: summarise([r for r in results if r.method == m]) for m in methods}

@@ -3,9 +3,9 @@ disk -> engine; then their azimuth validation (Table III) through the simulated 
 
 Each "Test n" of Table II is one gyro axis; here it is the z axis (4.5X output, gyro_z_440) of
 its own simulated unit mounted +z. The units are given the paper's offset and sensitivity and
-made linear and drift-free on that output (no cubic, bias walk or temperature coefficient):
-the paper reports only a line, and a walk or drift is not white step noise, so a standard error
-cannot cover it (docs/calibration.md). The packets carry glitches, which the engine screens.
+made linear on that output (no cubic: the paper reports only a line); the bias walk and the
+temperature coefficient stay as the simulator draws them, with the temperature rising from
+power-on. The packets carry glitches, which the engine screens.
 """
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def table_ii_unit(test: int) -> UnitTruth:
     truth = UnitTruth.from_seed(900 + test, serial=f"TABLE2-TEST{test}")
     ch = truth.channels[CHANNEL]
     ch.offset_lsb, ch.sensitivity_lsb_per_unit = TABLE_II[test - 1]
-    ch.cubic_lsb_per_unit3 = ch.bias_walk_lsb_per_rts = ch.temp_coeff_lsb_per_degC = 0.0
+    ch.cubic_lsb_per_unit3 = 0.0
     return truth
 
 
@@ -86,16 +86,26 @@ def unit_runs(request, all_unit_runs):
     return all_unit_runs[request.param]
 
 
-def test_table_ii_values_are_recovered_within_three_standard_errors(unit_runs):
+def test_table_ii_values_are_recovered_within_their_stated_uncertainty(unit_runs):
     test, truth, rate_run, _ = unit_runs
     c = calibrate_run(rate_run, channels=[CHANNEL])[0]
+    ch = truth.channels[CHANNEL]
     offset_lsb, sensitivity = TABLE_II[test - 1]
-    # The gyro's g-sensitivity adds a constant rate under 1 g: part of the zero offset the
-    # unit really shows at rest on a level table.
+    # The zero offset is the run's mean code at rest: the nominal offset, the gyro's
+    # g-sensitivity under 1 g on a level table, and the temperature term over the steps'
+    # samples (the steps' t_s are the WIMU's clock, the simulator's temperature time). The
+    # walk's own path is inside the station; from zero at power-on, its mean over the run
+    # scatters about the nominal by q^2 (t0 + T / 3), added to the stated variance.
+    used = [s.index for s in c.steps if s.used]
+    t_s = np.concatenate([rate_run.steps[i].t_s for i in used])
     g_rate_dps = truth.gyro_g_sensitivity_dps_per_g[2] @ np.array([0.0, 0.0, 1.0])
-    expected_offset_lsb = offset_lsb + sensitivity * g_rate_dps
-    assert abs(c.zero_offset_lsb - expected_offset_lsb) <= 3 * c.zero_offset_stderr
+    expected_offset_lsb = (offset_lsb + sensitivity * g_rate_dps + ch.temp_coeff_lsb_per_degC
+                           * float(np.mean(truth.temperature_degC(t_s) - 25.0)))
+    walk_var = ch.bias_walk_lsb_per_rts ** 2 * (t_s.min() + np.ptp(t_s) / 3)
+    assert abs(c.zero_offset_lsb - expected_offset_lsb) <= 3 * np.sqrt(
+        c.zero_offset_stderr ** 2 + walk_var)
     assert abs(c.sensitivity - sensitivity) <= 3 * c.sensitivity_stderr
+    assert c.budget("sensitivity").expanded >= 2 * c.sensitivity_stderr
 
 
 def test_azimuth_validation_calibrated_within_a_degree_datasheet_as_wrong_as_the_paper(unit_runs):
@@ -106,7 +116,30 @@ def test_azimuth_validation_calibrated_within_a_degree_datasheet_as_wrong_as_the
                           datasheet_conversion(CHANNEL), (c.zero_offset_lsb, c.sensitivity),
                           axis_sign=azimuth_run.header["aligned_sign"])
     assert [r["stop_angle_deg"] for r in rows] == [0.0, 180.0, 0.0, 360.0, 180.0, 0.0]
-    assert max(abs(r["calibrated_error_deg"]) for r in rows) < 1.0, rows
+    # The bias drifts: the temperature term (known: the truth's tempco and temperature, the
+    # rate run's mean taken out by its calibration) is predicted, the walk (inside the station,
+    # from zero at each run's power-on) is allowed for: its integral over a time D from power-on
+    # scatters by q sqrt(D^3 / 3), the rate run's mean by q sqrt(t0 + T / 3) times D.
+    ch = truth.channels[CHANNEL]
+    rate_t_s = np.concatenate([rate_run.steps[i].t_s for i, st in enumerate(c.steps) if st.used])
+    rate_temp_degC = float(np.mean(truth.temperature_degC(rate_t_s)))
+    ends_s = [s.t_s[-1] for s in azimuth_run.steps]
+
+    def temp_lsb_s(end_s, reference_degC):
+        grid_s = np.linspace(ends_s[0], end_s, 200)
+        return ch.temp_coeff_lsb_per_degC * float(np.trapezoid(
+            truth.temperature_degC(grid_s) - reference_degC, grid_s))
+
+    def walk_allowance_deg(end_s, scale):
+        q, span_s = ch.bias_walk_lsb_per_rts, end_s - ends_s[0]
+        mean_sd = q * np.sqrt(rate_t_s.min() + np.ptp(rate_t_s) / 3)
+        return 3 * np.hypot(q * np.sqrt(end_s ** 3 / 3), np.hypot(
+            mean_sd, c.zero_offset_stderr) * span_s) / scale
+
+    for row, end_s in zip(rows, ends_s, strict=True):
+        predicted_error = temp_lsb_s(end_s, rate_temp_degC) / c.sensitivity
+        assert abs(row["calibrated_error_deg"] - predicted_error) < 1.0 + walk_allowance_deg(
+            end_s, c.sensitivity), rows
     # The datasheet conversion reads the angle scaled by S/S_ds plus its zero error integrated
     # over the time since the first stop. Table III's figures come from the paper's own timing
     # and mount (its signs do not follow its offsets), so the test checks our figures against
@@ -115,11 +148,11 @@ def test_azimuth_validation_calibrated_within_a_degree_datasheet_as_wrong_as_the
     ds_offset_lsb, ds_sensitivity = datasheet_conversion(CHANNEL)
     g_rate_dps = truth.gyro_g_sensitivity_dps_per_g[2] @ np.array([0.0, 0.0, 1.0])
     drift_dps = (offset_lsb + sensitivity * g_rate_dps - ds_offset_lsb) / ds_sensitivity
-    ends_s = [s.t_s[-1] for s in azimuth_run.steps]
     for row, end_s in zip(rows, ends_s, strict=True):
         predicted = (row["stop_angle_deg"] * sensitivity / ds_sensitivity
-                     + drift_dps * (end_s - ends_s[0]))
-        assert row["datasheet_deg"] == pytest.approx(predicted, abs=1.0)
+                     + drift_dps * (end_s - ends_s[0]) + temp_lsb_s(end_s, 25.0) / ds_sensitivity)
+        assert row["datasheet_deg"] == pytest.approx(
+            predicted, abs=1.0 + walk_allowance_deg(end_s, ds_sensitivity))
     errors = [abs(rows[i]["datasheet_error_deg"]) for i in (1, 3, 5)]
     paper = [abs(a - stop)
              for a, stop in zip(TABLE_III_DATASHEET_DEG[test - 1], (180, 360, 0), strict=True)]
