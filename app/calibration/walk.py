@@ -40,6 +40,10 @@ STILL_LSB_PER_RTS = 1e-4
 # The walk is fitted when REML's likelihood ratio against STILL exceeds this: 5.41 is the 1 %
 # point of the boundary test (half chi2 with 1 dof, half a point mass at zero).
 WALK_LR_THRESHOLD = 5.41
+# The zero-rate windows reject the steps' walk when their likelihood ratio exceeds the 0.1 %
+# point of chi2 with 1 dof; they need a few windows to say anything.
+ZERO_DWELL_LR_THRESHOLD = 10.83
+MIN_ZERO_WINDOWS = 4
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,24 @@ class _Posterior:
                                      + np.linalg.slogdet(normal)[1] + self.chi2)
 
 
+def _checked_by_zero_dwells(t_s: np.ndarray, dur_s: np.ndarray, x: np.ndarray, y: np.ndarray,
+                            var: np.ndarray, q: float) -> float:
+    """q, unless the zero-rate windows alone reject it (a walk the spinning steps need to
+    explain their misfit, where the table at rest shows the bias still): then theirs, so the
+    misfit shows in chi2 instead of vanishing into the walk."""
+    zero = x == 0
+    if zero.sum() < MIN_ZERO_WINDOWS:
+        return q
+    t0, y0, v0, d0 = t_s[zero], y[zero], var[zero], dur_s[zero]
+    none = np.zeros((t0.size, 0))
+    q_zero = walk_gls(t0, y0, v0, d0, none).q_lsb_per_rts
+    if q <= q_zero:
+        return q
+    ratio = (_Posterior(t0, d0, none, y0, v0, q).minus_two_log_l
+             - _Posterior(t0, d0, none, y0, v0, q_zero).minus_two_log_l)
+    return q_zero if ratio > ZERO_DWELL_LR_THRESHOLD else q
+
+
 def drift_line(t_s: np.ndarray, dur_s: np.ndarray, x: np.ndarray, y: np.ndarray,
                var: np.ndarray, temp_degC: np.ndarray | None = None) -> DriftFit:
     """Fit windows in time order (t_s increasing); var are the means' white variances."""
@@ -123,6 +145,7 @@ def drift_line(t_s: np.ndarray, dur_s: np.ndarray, x: np.ndarray, y: np.ndarray,
     still = _Posterior(t_s, dur_s, curved, y, var, STILL_LSB_PER_RTS)
     q = found_q if still.minus_two_log_l - found.minus_two_log_l > WALK_LR_THRESHOLD \
         else STILL_LSB_PER_RTS
+    q = _checked_by_zero_dwells(t_s, dur_s, x, y, var, q)
     line = _Posterior(t_s, dur_s, design, y, var, q)
     # The bias is read with the cubic beside the line (where identifiable), so the line's
     # misfit at the spinning steps does not leak into it: offset_lsb is the run's mean code at

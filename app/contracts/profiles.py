@@ -136,7 +136,7 @@ def gyrdesign(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
     """Designed against drift, within gyrfine's table time: +-100, +-200, +-300 deg/s once and
     +-400 deg/s thirteen times as interleaved pairs of 3 s, a 3 s return to zero after every 4
     pairs, framed by 10 s zero dwells."""
-    magnitudes = [DESIGNED_TOP_DPS, *DESIGNED_LOW_DPS, *[DESIGNED_TOP_DPS] * 14]
+    magnitudes = [DESIGNED_TOP_DPS, *DESIGNED_LOW_DPS, *[DESIGNED_TOP_DPS] * 12]
     order = interleaved(magnitudes, zero_every=4)
     return (PlannedStep(0.0, 10.0), *(PlannedStep(rate, 3.0) for rate in order),
             PlannedStep(0.0, 10.0))
