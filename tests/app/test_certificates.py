@@ -63,7 +63,8 @@ def test_the_certificate_page_says_everything(client_as, approved, session_facto
     for text in (SERIAL, "WIMU-T1", "quick", "test-1", "NSC-2026-0042", "Tyndall Lab",
                  "quinn", "fit clean", "k = 2", "°C mean"):
         assert text in html, text
-    u = 2 * approved.sensitivity_stderr
+    u = approved.record.budget("sensitivity").expanded  # the GUM budget's, k = 2
+    assert u > 2 * approved.sensitivity_stderr          # Type B terms are in it
     figures = re.search(r'data-label="Sensitivity">.*?<td class="num">([\d.]+) ± ([\d.]+)',
                         html, re.S)
     assert abs(float(figures.group(1)) - approved.sensitivity) <= u / 10
@@ -82,10 +83,9 @@ def test_the_pdf_is_the_page_printed_by_chromium(client_as, approved, tmp_path, 
     for expected in (number, SERIAL, "NSC-2026-0042", "Tyndall Lab", "quinn", "k = 2"):
         assert expected in text, expected
     sensitivity = re.search(r"Sensitivity\s+([\d.]+) ± ([\d.]+) lsb/\(deg/s\)", text)
-    assert abs(float(sensitivity.group(1)) - approved.sensitivity) <= \
-        2 * approved.sensitivity_stderr / 10
-    assert float(sensitivity.group(2)) == pytest.approx(2 * approved.sensitivity_stderr,
-                                                        rel=0.05)
+    u = approved.record.budget("sensitivity").expanded
+    assert abs(float(sensitivity.group(1)) - approved.sensitivity) <= u / 10
+    assert float(sensitivity.group(2)) == pytest.approx(u, rel=0.05)
     assert "Download PDF" not in text  # the toolbar is the page's, not the document's
 
 

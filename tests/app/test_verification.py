@@ -65,7 +65,9 @@ def test_the_uncertainty_criterion_uses_the_combined_expanded_uncertainty(
         result = _results(session, run_id)[("gyro_z_440", "sensitivity")]
         fresh = session.get(Calibration, result.calibration_id)
         reference = session.get(Calibration, calibrated)
-        expected = 2.0 * math.hypot(fresh.sensitivity_stderr, reference.sensitivity_stderr)
+        # Each side's GUM budget, expanded (k = 2): app/services/uncertainty.py
+        expected = math.hypot(fresh.record.budget("sensitivity").expanded,
+                              reference.record.budget("sensitivity").expanded)
         assert result.criterion == "uncertainty" and fresh.limits_version == 2
         assert math.isclose(result.allowed, expected, rel_tol=1e-12)
         assert result.outcome == ("pass" if abs(result.difference) <= expected else "fail")
