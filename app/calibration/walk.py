@@ -8,18 +8,25 @@ followed in time through the start, the end and every return to zero) are modell
 
 u the bias, a random walk of intensity q (lsb/sqrt(s)) with a flat prior on its level; c_T the
 bias temperature coefficient, a column only where the temperature channel spans
-TEMPCO_MIN_SPAN_DEGC (else the temperature's drift is carried by the walk). q is found by
-restricted maximum likelihood over every window of the fit (app.calibration.unit.walk, the
-unit model's REML: the same model, one output of one run), and kept only when the likelihood
-ratio against no walk says the data show one (WALK_LR_THRESHOLD). Given q, the joint posterior of
-(S, c_T, u) is a dense solve (a run has at most a few hundred windows), which also gives the
-bias averaged over the run's windows (`offset_lsb`, the calibration's zero offset) and its
-covariance with S, and the bias referred to 25 degC.
+TEMPCO_MIN_SPAN_DEGC (else the temperature's drift is carried by the walk).
 
-A chi2 of the whitened residuals beyond chance (dof degrees of freedom) is a model that does
-not fit: the stated standard errors are multiplied by the Birge ratio sqrt(chi2/dof) whenever
-it exceeds 1 (the walk's own REML estimate is uncertain, and this covers it), and `poor_fit`
-is set when P(chi2 >= observed) < POOR_FIT_P, for QA to see.
+q: restricted maximum likelihood over every window of the fit (app.calibration.unit.walk, the
+unit model's REML: the same model, one output of one run), with a cubic in x beside the line
+so that curvature inside the range is not read as walk; kept only when the likelihood ratio
+against no walk shows one (WALK_LR_THRESHOLD), and then taken at the upper end of its
+one-sigma profile interval (a run sees the walk with few degrees of freedom; the point
+estimate under-covers). The zero-rate windows alone may reject that q (the table at rest shows
+the bias still while the spinning steps would need a walk to hide a misfit): then theirs.
+
+Given q, the joint posterior of (S, c_T, u) is a dense solve (a run has at most a few hundred
+windows). S is the line's (a secant over its range). The bias is read from the same solve with
+the cubic column (where identifiable), so a line's misfit at the spinning steps does not leak
+into it: `offset_lsb` is the bias averaged over the run's windows (the calibration's zero
+offset, the run's mean code at zero input), and the bias referred to 25 degC.
+
+chi2 is the whitened residual sum (data misfit plus the walk's increments), dof = n - p - 1.
+The stated standard errors are multiplied by the Birge ratio sqrt(chi2/dof) whenever it
+exceeds 1, and `poor_fit` is set when P(chi2 >= observed) < POOR_FIT_P, for QA to see.
 """
 from __future__ import annotations
 
@@ -27,9 +34,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import brentq
 from scipy.stats import chi2 as chi2_distribution
 
-from .unit.walk import MIN_GAP_S, walk_gls
+from .unit.walk import LOG_Q_BOUNDS, LOG_Q_TOLERANCE, MIN_GAP_S, walk_gls
 
 REFERENCE_TEMP_DEGC = 25.0
 TEMPCO_MIN_SPAN_DEGC = 0.2
@@ -44,6 +52,8 @@ WALK_LR_THRESHOLD = 5.41
 # point of chi2 with 1 dof; they need a few windows to say anything.
 ZERO_DWELL_LR_THRESHOLD = 10.83
 MIN_ZERO_WINDOWS = 4
+# The walk used is REML's upper one-sigma profile limit (chi2 with 1 dof at 68 %).
+Q_INTERVAL_DELTA = 1.0
 
 
 @dataclass(frozen=True)
@@ -107,6 +117,20 @@ class _Posterior:
                                      + np.linalg.slogdet(normal)[1] + self.chi2)
 
 
+def _upper_q(t_s: np.ndarray, dur_s: np.ndarray, design: np.ndarray, y: np.ndarray,
+             var: np.ndarray, found: _Posterior) -> float:
+    """The walk at the upper end of REML's one-sigma profile interval (-2 log L up by
+    Q_INTERVAL_DELTA): a run of minutes sees the walk with a few tens of degrees of freedom, and
+    the slope's variance grows with it, so the point estimate alone under-covers."""
+    def excess(log_q: float) -> float:
+        at = _Posterior(t_s, dur_s, design, y, var, math.exp(log_q))
+        return at.minus_two_log_l - found.minus_two_log_l - Q_INTERVAL_DELTA
+    low, high = math.log(found.q), LOG_Q_BOUNDS[1]
+    if excess(high) <= 0:
+        return math.exp(high)
+    return math.exp(brentq(excess, low, high, xtol=LOG_Q_TOLERANCE))
+
+
 def _checked_by_zero_dwells(t_s: np.ndarray, dur_s: np.ndarray, x: np.ndarray, y: np.ndarray,
                             var: np.ndarray, q: float) -> float:
     """q, unless the zero-rate windows alone reject it (a walk the spinning steps need to
@@ -143,8 +167,9 @@ def drift_line(t_s: np.ndarray, dur_s: np.ndarray, x: np.ndarray, y: np.ndarray,
     found_q = walk_gls(t_s, y, var, dur_s, curved).q_lsb_per_rts
     found = _Posterior(t_s, dur_s, curved, y, var, found_q)
     still = _Posterior(t_s, dur_s, curved, y, var, STILL_LSB_PER_RTS)
-    q = found_q if still.minus_two_log_l - found.minus_two_log_l > WALK_LR_THRESHOLD \
-        else STILL_LSB_PER_RTS
+    q = (_upper_q(t_s, dur_s, curved, y, var, found)
+         if still.minus_two_log_l - found.minus_two_log_l > WALK_LR_THRESHOLD
+         else STILL_LSB_PER_RTS)
     q = _checked_by_zero_dwells(t_s, dur_s, x, y, var, q)
     line = _Posterior(t_s, dur_s, design, y, var, q)
     # The bias is read with the cubic beside the line (where identifiable), so the line's
@@ -155,7 +180,7 @@ def drift_line(t_s: np.ndarray, dur_s: np.ndarray, x: np.ndarray, y: np.ndarray,
     dof = n - p - 1
     birge = math.sqrt(chi2 / dof) if dof > 0 else float("nan")
     p_value = float(chi2_distribution.sf(chi2, dof)) if dof > 0 else 1.0
-    scale2 = birge ** 2 if p_value < POOR_FIT_P and birge > 1 else 1.0
+    scale2 = max(1.0, birge) ** 2 if dof > 0 else 1.0
     weights = np.full(n, 1.0 / n) if not dur_s.sum() > 0 else dur_s / dur_s.sum()
     u = bias.theta[pc:]
     temp_term = np.zeros(n) if not use_temp else bias.theta[1] * design[:, 1]
