@@ -17,7 +17,6 @@ from app.contracts.calibration import (
     Bias,
     ChannelCalibration,
     CrossAxis,
-    Estimate,
     ExcludedStep,
     GainRatio,
     StepResult,
@@ -149,8 +148,7 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
     y = np.array([s.mean_lsb for s in stats])
     sigma = np.array([s.stderr_lsb for s in stats])
     fit = fit_drift(run, column, x, stats, used)
-    offset = Estimate(fit.offset_lsb, fit.offset_stderr)
-    sensitivity = Estimate(fit.sensitivity, fit.sensitivity_stderr)
+    offset, sensitivity = fit.estimates()
     range_min, range_max = float(x[used].min()), float(x[used].max())
     # Off the line with the bias of the step's own time: drift is not nonlinearity.
     residual = y - fit.sensitivity * x - fit.bias_at(step_mid_times_s(run))

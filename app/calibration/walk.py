@@ -37,6 +37,8 @@ import numpy as np
 from scipy.optimize import brentq
 from scipy.stats import chi2 as chi2_distribution
 
+from app.contracts.calibration import Estimate
+
 from .unit.walk import LOG_Q_BOUNDS, LOG_Q_TOLERANCE, MIN_GAP_S, walk_gls
 
 REFERENCE_TEMP_DEGC = 25.0
@@ -71,13 +73,11 @@ class DriftFit:
     t_s: np.ndarray                 # the windows' mid-times
     bias_lsb: np.ndarray            # the bias (walk + temperature term) at each window
 
-    @property
-    def offset_stderr(self) -> float:
-        return float(np.sqrt(self.covariance[0, 0]))
-
-    @property
-    def sensitivity_stderr(self) -> float:
-        return float(np.sqrt(self.covariance[1, 1]))
+    def estimates(self) -> tuple[Estimate, Estimate]:
+        """(zero offset, sensitivity) with their standard errors."""
+        offset_u, sensitivity_u = np.sqrt(np.diag(self.covariance))
+        return (Estimate(self.offset_lsb, float(offset_u)),
+                Estimate(self.sensitivity, float(sensitivity_u)))
 
     def bias_at(self, t_s: np.ndarray) -> np.ndarray:
         """The fitted bias at times t_s (linear between windows, held beyond the ends)."""

@@ -30,7 +30,7 @@ def test_a_still_bias_is_the_weighted_line():
     line = wls_line(RATES_DPS, y, np.sqrt(var))
     assert fit.walk_lsb_per_rts == STILL_LSB_PER_RTS and not fit.poor_fit
     assert fit.sensitivity == pytest.approx(line.sensitivity, rel=1e-6)
-    assert fit.sensitivity_stderr == pytest.approx(line.sensitivity_stderr, rel=1e-3)
+    assert fit.estimates()[1].stderr == pytest.approx(line.sensitivity_stderr, rel=1e-3)
 
 
 def test_with_a_walk_the_line_is_the_unit_models_gls():
@@ -39,7 +39,7 @@ def test_with_a_walk_the_line_is_the_unit_models_gls():
     assert fit.walk_lsb_per_rts > 0.05
     banded = walk_gls(t_s, y, var, dur_s, RATES_DPS[:, None], q=fit.walk_lsb_per_rts)
     assert fit.sensitivity == pytest.approx(banded.beta[0], rel=1e-9)
-    assert fit.sensitivity_stderr == pytest.approx(np.sqrt(banded.covariance[0, 0]), rel=1e-6)
+    assert fit.estimates()[1].stderr == pytest.approx(np.sqrt(banded.covariance[0, 0]), rel=1e-6)
     # the walk's bias is followed at the zero steps
     zero = RATES_DPS == 0
     assert np.abs(fit.bias_lsb[zero] - y[zero]).max() < 0.3
