@@ -13,9 +13,9 @@ TEMPCO_MIN_SPAN_DEGC (else the temperature's drift is carried by the walk).
 q: restricted maximum likelihood over every window of the fit (app.calibration.unit.walk, the
 unit model's REML: the same model, one output of one run), with a cubic in x beside the line
 so that curvature inside the range is not read as walk; kept only when the likelihood ratio
-against no walk shows one (WALK_LR_THRESHOLD), and then taken at the upper end of its
-one-sigma profile interval (a run sees the walk with few degrees of freedom; the point
-estimate under-covers). The zero-rate windows alone may reject that q (the table at rest shows
+against no walk shows one (WALK_LR_THRESHOLD), and then taken at its upper one-sided 95 %
+profile limit (a run sees the walk with few degrees of freedom; the point estimate
+under-covers). The zero-rate windows alone may reject that q (the table at rest shows
 the bias still while the spinning steps would need a walk to hide a misfit): then theirs.
 
 Given q, the joint posterior of (S, c_T, u) is a dense solve (a run has at most a few hundred
@@ -47,15 +47,16 @@ POOR_FIT_P = 1e-3
 WINDOW_S = 1.0
 # "No walk": well below what a run of minutes can see (the REML search's lower bound).
 STILL_LSB_PER_RTS = 1e-4
-# The walk is fitted when REML's likelihood ratio against STILL exceeds this: 5.41 is the 1 %
-# point of the boundary test (half chi2 with 1 dof, half a point mass at zero).
-WALK_LR_THRESHOLD = 5.41
+# The walk is fitted when REML's likelihood ratio against STILL exceeds this, the 0.1 % point
+# of chi2 with 1 dof (0.05 % for the boundary test): a spurious walk costs a monotonic staircase
+# much of its precision, and a real one of minutes is far past it.
+WALK_LR_THRESHOLD = 10.83
 # The zero-rate windows reject the steps' walk when their likelihood ratio exceeds the 0.1 %
 # point of chi2 with 1 dof; they need a few windows to say anything.
 ZERO_DWELL_LR_THRESHOLD = 10.83
 MIN_ZERO_WINDOWS = 4
-# The walk used is REML's upper one-sigma profile limit (chi2 with 1 dof at 68 %).
-Q_INTERVAL_DELTA = 1.0
+# The walk used is REML's upper one-sided 95 % profile limit (chi2 with 1 dof at 90 %).
+Q_INTERVAL_DELTA = 2.71
 
 
 @dataclass(frozen=True)
@@ -119,9 +120,9 @@ class _Posterior:
 
 def _upper_q(t_s: np.ndarray, dur_s: np.ndarray, design: np.ndarray, y: np.ndarray,
              var: np.ndarray, found: _Posterior) -> float:
-    """The walk at the upper end of REML's one-sigma profile interval (-2 log L up by
-    Q_INTERVAL_DELTA): a run of minutes sees the walk with a few tens of degrees of freedom, and
-    the slope's variance grows with it, so the point estimate alone under-covers."""
+    """The walk at REML's upper profile limit (-2 log L up by Q_INTERVAL_DELTA): a run of
+    minutes sees the walk with a few tens of degrees of freedom, and the slope's variance grows
+    with it, so the point estimate alone under-covers."""
     def excess(log_q: float) -> float:
         at = _Posterior(t_s, dur_s, design, y, var, math.exp(log_q))
         return at.minus_two_log_l - found.minus_two_log_l - Q_INTERVAL_DELTA
