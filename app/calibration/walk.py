@@ -168,10 +168,9 @@ def drift_line(t_s: np.ndarray, dur_s: np.ndarray, x: np.ndarray, y: np.ndarray,
     found_q = walk_gls(t_s, y, var, dur_s, curved).q_lsb_per_rts
     found = _Posterior(t_s, dur_s, curved, y, var, found_q)
     still = _Posterior(t_s, dur_s, curved, y, var, STILL_LSB_PER_RTS)
-    q = (_upper_q(t_s, dur_s, curved, y, var, found)
-         if still.minus_two_log_l - found.minus_two_log_l > WALK_LR_THRESHOLD
-         else STILL_LSB_PER_RTS)
-    q = _checked_by_zero_dwells(t_s, dur_s, x, y, var, q)
+    q_bound = _upper_q(t_s, dur_s, curved, y, var, found)
+    shown = still.minus_two_log_l - found.minus_two_log_l > WALK_LR_THRESHOLD
+    q = _checked_by_zero_dwells(t_s, dur_s, x, y, var, q_bound if shown else STILL_LSB_PER_RTS)
     line = _Posterior(t_s, dur_s, design, y, var, q)
     # The bias is read with the cubic beside the line (where identifiable), so the line's
     # misfit at the spinning steps does not leak into it: offset_lsb is the run's mean code at
@@ -196,6 +195,15 @@ def drift_line(t_s: np.ndarray, dur_s: np.ndarray, x: np.ndarray, y: np.ndarray,
     covariance = g @ bias.posterior @ g.T
     # S and its variance are the line's; its covariance with the offset is the bias fit's.
     covariance[1, 1] = line.posterior[0, 0]
+    if not shown:
+        # A walk the data cannot show may still be there up to q_bound: the estimate stays the
+        # still one (a spurious walk costs efficiency), the stated variances are the larger of
+        # the two (a short monotonic run aliases a walk it cannot see into its slope).
+        line_b = _Posterior(t_s, dur_s, design, y, var, q_bound)
+        bias_b = _Posterior(t_s, dur_s, curved, y, var, q_bound) if curved is not design \
+            else line_b
+        covariance[0, 0] = max(covariance[0, 0], float(g_offset @ bias_b.posterior @ g_offset))
+        covariance[1, 1] = max(covariance[1, 1], float(line_b.posterior[0, 0]))
     covariance[0, 1] = covariance[1, 0] = float(np.clip(
         covariance[0, 1], -math.sqrt(covariance[0, 0] * covariance[1, 1]),
         math.sqrt(covariance[0, 0] * covariance[1, 1])))

@@ -24,13 +24,14 @@ def _steps(rng, walk_lsb_per_rts=0.0, tempco=0.0, temps_degC=None, sensitivity=3
     return t_s, np.full(t_s.size, 3.0), y, var, temps
 
 
-def test_a_still_bias_is_the_weighted_line():
+def test_a_still_bias_is_the_weighted_line_with_the_walk_it_cannot_rule_out_stated():
     t_s, dur_s, y, var, _ = _steps(np.random.default_rng(1))
     fit = drift_line(t_s, dur_s, RATES_DPS, y, var)
     line = wls_line(RATES_DPS, y, np.sqrt(var))
     assert fit.walk_lsb_per_rts == STILL_LSB_PER_RTS and not fit.poor_fit
     assert fit.sensitivity == pytest.approx(line.sensitivity, rel=1e-6)
-    assert fit.estimates()[1].stderr == pytest.approx(line.sensitivity_stderr, rel=1e-3)
+    # the stated error allows for a walk up to REML's upper limit: never below the white one
+    assert line.sensitivity_stderr <= fit.estimates()[1].stderr < 3 * line.sensitivity_stderr
 
 
 def test_with_a_walk_the_line_is_the_unit_models_gls():
