@@ -29,17 +29,23 @@ def _temp_column(run: RunData) -> int | None:
     return next((i for i, c in enumerate(run.channels) if c.name == TEMP_CHANNEL), None)
 
 
-def run_temperature(run: RunData) -> Temperature | None:
-    """Mean, min and max of the steps' median temperatures (a median ignores glitch codes)."""
+def step_temperatures_degC(run: RunData) -> np.ndarray | None:
+    """Each step's median temperature (a median ignores glitch codes); None without the
+    channel, NaN for a step without samples. Once per run: every channel's fit uses it."""
     column = _temp_column(run)
     if column is None:
         return None
-    per_step = [float(np.median(temperature_degC(s.codes[:, column])))
-                for s in run.steps if s.codes.shape[0]]
-    if not per_step:
+    return np.array([float(np.median(temperature_degC(s.codes[:, column])))
+                     if s.codes.shape[0] else np.nan for s in run.steps])
+
+
+def run_temperature(step_temps_degC: np.ndarray | None) -> Temperature | None:
+    """Mean, min and max of the steps' temperatures."""
+    if step_temps_degC is None or not np.isfinite(step_temps_degC).any():
         return None
-    return Temperature(mean_degC=float(np.mean(per_step)), min_degC=float(np.min(per_step)),
-                       max_degC=float(np.max(per_step)))
+    finite = step_temps_degC[np.isfinite(step_temps_degC)]
+    return Temperature(mean_degC=float(finite.mean()), min_degC=float(finite.min()),
+                       max_degC=float(finite.max()))
 
 
 def _windows(t_s: np.ndarray) -> list[np.ndarray]:
@@ -64,14 +70,12 @@ def detrended_means(run: RunData, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def fit_drift(run: RunData, column: int, x: np.ndarray, stats: list[StepStats],
-              used: np.ndarray) -> DriftFit:
+              used: np.ndarray, step_temps_degC: np.ndarray | None) -> DriftFit:
     """The drift-aware line through the used steps of one channel (app/calibration/walk.py)."""
-    temp_column = _temp_column(run)
     rows: list[tuple[float, float, float, float, float, float]] = []
     for i in np.flatnonzero(used):
         step = run.steps[i]
-        temp = (float(np.median(temperature_degC(step.codes[:, temp_column])))
-                if temp_column is not None else np.nan)
+        temp = float(step_temps_degC[i]) if step_temps_degC is not None else np.nan
         if x[i] != 0:
             rows.append((float(step.t_s.mean()), float(np.ptp(step.t_s)), float(x[i]),
                          stats[i].mean_lsb, stats[i].stderr_lsb ** 2, temp))
@@ -84,7 +88,7 @@ def fit_drift(run: RunData, column: int, x: np.ndarray, stats: list[StepStats],
             rows.append((float(t_s[part].mean()), float(np.ptp(t_s[part])), 0.0, stat.mean_lsb,
                          stat.stderr_lsb ** 2, temp))
     table = np.array(sorted(rows))
-    temps = table[:, 5] if temp_column is not None else None
+    temps = table[:, 5] if step_temps_degC is not None else None
     return drift_line(table[:, 0], table[:, 1], table[:, 2], table[:, 3], table[:, 4], temps)
 
 

@@ -32,6 +32,7 @@ from .drift import (
     poor_fit_flag,
     run_temperature,
     step_mid_times_s,
+    step_temperatures_degC,
 )
 from .linear_range import (
     DEFAULT_SLOPE_THRESHOLD,
@@ -129,11 +130,15 @@ def borrowed_range(stats: list[StepStats], reference: ChannelCalibration) -> Lin
 def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str], *,
                       method: str = "robust",
                       threshold: float | None = None, radius_tolerance_m: float | None = None,
-                      range_of: ChannelCalibration | None = None) -> ChannelCalibration:
+                      range_of: ChannelCalibration | None = None,
+                      step_temps_degC: np.ndarray | None = None) -> ChannelCalibration:
     """One channel of a run, given the steps' stimuli x and their sources (run_stimuli).
 
     range_of: take the linear range from that channel's calibration instead of finding one.
+    step_temps_degC: the steps' temperatures (drift.step_temperatures_degC), else computed.
     """
+    if step_temps_degC is None:
+        step_temps_degC = step_temperatures_degC(run)
     column = run.channel_index(name)
     channel = run.channels[column]
     codes = [s.codes[:, column] for s in run.steps]
@@ -147,7 +152,7 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
             f"({int(used.sum())}; need {MIN_STEPS} at two or more stimuli)")
     y = np.array([s.mean_lsb for s in stats])
     sigma = np.array([s.stderr_lsb for s in stats])
-    fit = fit_drift(run, column, x, stats, used)
+    fit = fit_drift(run, column, x, stats, used, step_temps_degC)
     offset, sensitivity = fit.estimates()
     range_min, range_max = float(x[used].min()), float(x[used].max())
     # Off the line with the bias of the step's own time: drift is not nonlinearity.
@@ -189,7 +194,7 @@ def calibrate_channel(run: RunData, name: str, x: np.ndarray, sources: list[str]
         steps_excluded=tuple(ExcludedStep(run.steps[i].index, reason)
                              for i, reason in sorted(linear.excluded.items())),
         steps=step_table(run, x, sources, stats, residual, linear), bias=bias, noise=noise,
-        radius=radius, drift=drift_record(fit), temperature=run_temperature(run),
+        radius=radius, drift=drift_record(fit), temperature=run_temperature(step_temps_degC),
         budgets=budgets, flags=(flag,) if flag else (),
         sample_rate_hz=sample_rate_hz,
         range_from_channel=range_of.channel if range_of is not None else None,
@@ -265,11 +270,13 @@ def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | No
         channels = [c.name for c in run.channels if c.kind == kind]
     calibrations: list[ChannelCalibration] = []
     unresolved: dict[str, CalibrationError] = {}
+    temps = step_temperatures_degC(run)
     for name in channels:
         try:
             calibrations.append(calibrate_channel(run, name, x, sources, method=method,
                                                   threshold=threshold,
-                                                  radius_tolerance_m=radius_tolerance_m))
+                                                  radius_tolerance_m=radius_tolerance_m,
+                                                  step_temps_degC=temps))
         except CalibrationError as exc:
             unresolved[name] = exc
     # A channel without a range of its own (a cross-axis output is all noise to the slope
@@ -284,7 +291,7 @@ def calibrate_run(run: RunData, *, method: str = "robust", threshold: float | No
         calibrations.append(calibrate_channel(run, name, x, sources, method=method,
                                               threshold=threshold,
                                               radius_tolerance_m=radius_tolerance_m,
-                                              range_of=reference))
+                                              range_of=reference, step_temps_degC=temps))
     order = {name: i for i, name in enumerate(channels)}
     calibrations.sort(key=lambda c: order[c.channel])
     return compare_channels(run, calibrations)

@@ -138,7 +138,7 @@ def _checked_by_zero_dwells(t_s: np.ndarray, dur_s: np.ndarray, x: np.ndarray, y
     explain their misfit, where the table at rest shows the bias still): then theirs, so the
     misfit shows in chi2 instead of vanishing into the walk."""
     zero = x == 0
-    if zero.sum() < MIN_ZERO_WINDOWS:
+    if q <= STILL_LSB_PER_RTS or zero.sum() < MIN_ZERO_WINDOWS:
         return q
     t0, y0, v0, d0 = t_s[zero], y[zero], var[zero], dur_s[zero]
     none = np.zeros((t0.size, 0))
