@@ -98,6 +98,10 @@ class RunHeader(_Strict):
     unit_id: Count | None = None
     first_sequence: Count | None = None
     software_version: str | None = Field(None, max_length=64)
+    # The station's Type B uncertainty settings (app/calibration/budget.py); absent: defaults.
+    radius_tolerance_m: float | None = Field(None, ge=0, allow_inf_nan=False)
+    rate_accuracy_ppm: float | None = Field(None, ge=0, allow_inf_nan=False)
+    alignment_deg: float | None = Field(None, ge=0, allow_inf_nan=False)
 
     @field_validator("orientation")
     @classmethod

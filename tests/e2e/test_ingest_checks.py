@@ -147,6 +147,7 @@ def test_a_duplicate_step_with_a_changed_extra_is_refused(started, app):
     ({"station": "lab-9"}, "header_mismatch", "station"),
     ({"steps_total": 6}, "header_mismatch", "steps_total"),
     ({"colour": "red"}, "bad_header", "colour"),
+    ({"alignment_deg": -0.5}, "bad_header", "alignment_deg"),
 ])
 def test_a_header_that_breaks_the_schema_or_contradicts_its_run_is_refused(
         client, app, change, code, words):
@@ -158,6 +159,19 @@ def test_a_header_that_breaks_the_schema_or_contradicts_its_run_is_refused(
         assert words in _refused(reply, code, run_id, "started")
     with app.state.session_factory() as db:
         assert db.get(Run, run_id).header is None
+
+
+def test_the_stations_uncertainty_settings_travel_in_the_header(client, app):
+    token = _station(app)
+    run_id = _queued_run(app)
+    settings = {"radius_tolerance_m": 0.2e-3, "rate_accuracy_ppm": 20.0, "alignment_deg": 0.1}
+    with _agent(client, token) as (session, _):
+        reply = _send(session, RunStarted(run_id=run_id, header={**quick_header(SERIAL),
+                                                                 **settings}))
+        assert reply["type"] == "ack", reply
+    with app.state.session_factory() as db:
+        stored = db.get(Run, run_id).header
+    assert {key: stored[key] for key in settings} == settings
 
 
 def test_samples_must_agree_with_their_counts_and_time_must_increase(started, app):
