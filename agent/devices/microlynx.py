@@ -42,6 +42,9 @@ ERROR_MEANINGS = {
     7001: "stall detected",
     8001: "program label not found",
     8002: "a program is already running",
+    8003: "branch to an undefined label",
+    8004: "label already defined",
+    8005: "RET without CALL, or CALLs nested too deep",
     9001: "value out of range",
 }
 
@@ -92,6 +95,8 @@ class MicroLynx:
         self.answer_timeout_s = answer_timeout_s
         self.malformed_lines = 0           # garbled or unexpected lines seen and skipped
         self.position_deg: float | None = None  # table position from the last status returned
+        # (label, version) from the last `PV label version` line a program printed
+        self.program_version: tuple[str, str] | None = None
         self._port: serial.SerialBase | None = None
         self._rx = bytearray()
         self._statuses: deque[tuple[TableStatus, float]] = deque()
@@ -160,15 +165,18 @@ class MicroLynx:
         """
         reply, prompt = self._exchange(line, timeout_s)
         if prompt == "?":
-            code_lines, _ = self._exchange("PRINT ERROR", timeout_s)
-            self._exchange("ERROR = 0", timeout_s)
-            try:
-                code = int(code_lines[0])
-                meaning = f"error {code} ({error_meaning(code)})"
-            except (IndexError, ValueError):
-                meaning = f"an error whose code read back as {code_lines!r}"
-            raise DeviceError(f"controller refused {line!r}: {meaning}")
+            self._raise_refused(line, timeout_s)
         return reply
+
+    def _raise_refused(self, line: str, timeout_s: float | None = None) -> None:
+        code_lines, _ = self._exchange("PRINT ERROR", timeout_s)
+        self._exchange("ERROR = 0", timeout_s)
+        try:
+            code = int(code_lines[0])
+            meaning = f"error {code} ({error_meaning(code)})"
+        except (IndexError, ValueError):
+            meaning = f"an error whose code read back as {code_lines!r}"
+        raise DeviceError(f"controller refused {line!r}: {meaning}")
 
     def print_value(self, name: str) -> str:
         """`PRINT name`: the value line (flags read TRUE/FALSE)."""
@@ -177,29 +185,27 @@ class MicroLynx:
             raise DeviceError(f"expected one value line for 'PRINT {name}', got {reply!r}")
         return reply[0]
 
-    def upload_program(self, name: str, steps: list[tuple[float, float]]) -> None:
-        """Enter a rate step program by PGM/END: `SLEW rate_dps` + `DELAY ms` per step.
-
-        Each DELAY is the dwell after the table has arrived and settled (ms resolution).
-        """
-        if not LABEL_PATTERN.fullmatch(name):
-            raise ValueError(f"expected a program label of 1-8 letters/digits, got {name!r}")
-        if not steps:
-            raise ValueError("expected at least one (rate_dps, dwell_s) step")
-        lines = ["PGM 1000", f"LBL {name}"]
-        for index, step in enumerate(steps):
-            rate_dps, dwell_s = step
-            if not (math.isfinite(rate_dps) and math.isfinite(dwell_s) and dwell_s >= 0):
-                raise ValueError(
-                    f"step {index}: expected (rate_dps, dwell_s) with finite values and "
-                    f"dwell_s >= 0, got {step!r}"
-                )
-            lines += [f"SLEW {rate_dps:.10g}", f"DELAY {round(dwell_s * 1000)}"]
+    def upload(self, lines: list[str]) -> None:
+        """Enter one program block: `PGM 100`, its lines, `PGM`. A refused line raises
+        DeviceError with its code, read after leaving program mode (there, `PRINT ERROR`
+        would be stored as a program line); program mode is left whatever happened."""
+        self.command("PGM 100")
+        refused = None
         try:
-            for line in lines + ["END"]:
-                self.command(line)
+            for line in lines:
+                if self._exchange(line, None)[1] == "?":
+                    refused = line
+                    break
         finally:
-            self.command("PGM")  # leave program mode, whatever happened
+            self._exchange("PGM", None)  # leave program mode
+        if refused is not None:
+            self._raise_refused(refused)
+
+    def listing(self, label: str) -> list[str]:
+        """`LIST label`: the block's lines as the controller stores them."""
+        if not LABEL_PATTERN.fullmatch(label):
+            raise DeviceError(f"expected a program label of 1-8 letters/digits, got {label!r}")
+        return self.command(f"LIST {label}")
 
     # -- framing --------------------------------------------------------------------------
 
@@ -230,8 +236,8 @@ class MicroLynx:
                 return reply, text
             if not text:
                 continue
-            if text.startswith("ST "):
-                self._take_status(text)
+            if text.startswith(("ST ", "PV ")):
+                self._absorb(text)
             elif not echo_seen and " ".join(text.split()).upper() == echo:
                 echo_seen = True
             elif "\ufffd" in text:
@@ -247,6 +253,9 @@ class MicroLynx:
         """A line outside any reply: a status line, ESC's `#`, or something malformed."""
         if text.startswith("ST "):
             self._take_status(text)
+        elif text.startswith("PV ") and len(text.split()) == 3:
+            label, version = text.split()[1:]
+            self.program_version = (label, version)
         elif text not in ("", "#"):
             self.malformed_lines += 1
 

@@ -82,20 +82,24 @@ class TableMotion:
 
     # -- commands -------------------------------------------------------------------------
 
-    def command_rate(self, rate_dps: float, ramp: bool = True) -> None:
-        """SLEW: go to a constant rate, ramping at ACCL/DECL (or at once when ramp is False)."""
+    def command_rate(self, rate_dps: float, ramp: bool = True, at_s: float | None = None) -> None:
+        """SLEW: go to a constant rate, ramping at ACCL/DECL (or at once when ramp is False).
+
+        `at_s`: the simulated time the command is given (a program's own time), else now.
+        """
         rate_dps = float(rate_dps)
         if not math.isfinite(rate_dps):
             raise ValueError(f"rate_dps must be finite, got {rate_dps!r}")
         with self._lock:
-            t_s, angle_deg, v0_dps = self._start_plan()
+            t_s, angle_deg, v0_dps = self._start_plan(at_s)
             if ramp:
                 t_s, angle_deg = self._plan_ramp(
                     t_s, angle_deg, v0_dps, rate_dps, self.accel_dps2, self.decel_dps2
                 )
             self._plan_hold(t_s, angle_deg, rate_dps, rate_dps - v0_dps)
 
-    def command_position(self, angle_deg: float, rate_dps: float) -> None:
+    def command_position(self, angle_deg: float, rate_dps: float,
+                         at_s: float | None = None) -> None:
         """MOVA: stop if moving, then a trapezoid (ACCL, |rate_dps|, DECL) to angle_deg.
 
         The move ends exactly on angle_deg with no ringing: the stepper is in position mode.
@@ -105,7 +109,7 @@ class TableMotion:
             raise ValueError(f"angle_deg must be finite, got {angle_deg!r}")
         cruise_dps = _positive("rate_dps (absolute)", abs(float(rate_dps)))
         with self._lock:
-            t_s, a_deg, v0_dps = self._start_plan()
+            t_s, a_deg, v0_dps = self._start_plan(at_s)
             t_s, a_deg = self._plan_ramp(t_s, a_deg, v0_dps, 0.0, self.accel_dps2, self.decel_dps2)
             distance_deg = angle_deg - a_deg
             sign = math.copysign(1.0, distance_deg)
@@ -128,9 +132,9 @@ class TableMotion:
             self._segments.append((t_s, angle_deg, 0.0, 0.0, 0.0, 0.0))
             self._publish()
 
-    def stop(self) -> None:
+    def stop(self, at_s: float | None = None) -> None:
         """SSTP: decelerate to rest at DECL."""
-        self.command_rate(0.0)
+        self.command_rate(0.0, at_s=at_s)
 
     def estop(self) -> None:
         """Emergency stop: brake to rest at the e-stop deceleration."""
@@ -176,6 +180,12 @@ class TableMotion:
         angle, rate, accel = self.states(np.array([t_s]))
         return MotionState(float(angle[0]), float(rate[0]), float(accel[0]))
 
+    def profile_rate_dps(self, t_s: float) -> float:
+        """The rate the controller commands at t_s (its VEL): the ramps, no ringing or ripple.
+        An open-loop stepper controller knows its pulse rate, not the table's."""
+        t0_s, _, rate0_dps, accel_dps2, _, _ = self._segment_at(t_s)
+        return float(rate0_dps + accel_dps2 * max(t_s - t0_s, 0.0))
+
     def is_accelerating(self, t_s: float) -> bool:
         """True inside a ramp (the controller's own acceleration, not ringing or ripple)."""
         return self._segment_at(t_s)[3] != 0.0
@@ -208,9 +218,10 @@ class TableMotion:
         idx = max(int(np.searchsorted(seg[:, 0], t_s, side="right")) - 1, 0)
         return seg[idx]
 
-    def _start_plan(self) -> tuple[float, float, float]:
-        """Cut the plan at now; return (now_s, angle_deg, rate_dps) to continue from."""
-        now_s = self.clock.now_s()
+    def _start_plan(self, at_s: float | None = None) -> tuple[float, float, float]:
+        """Cut the plan at at_s (now if None); return (t_s, angle_deg, rate_dps) to continue
+        from."""
+        now_s = self.clock.now_s() if at_s is None else at_s
         state = self.state_at(now_s)
         self._segments = [s for s in self._segments if s[0] < now_s] or self._segments[:1]
         # Keep the segment covering now_s - history_s and everything after it.

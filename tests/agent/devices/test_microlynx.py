@@ -30,7 +30,7 @@ def motion(clock: SimClock) -> TableMotion:
 @pytest.fixture
 def sim(clock, motion):
     pty = PtyDevice()
-    table = SimTurntable(pty, motion, clock, status_period_s=0.25)
+    table = SimTurntable(pty, motion, clock)
     table.start()
     yield table
     table.stop()
@@ -72,7 +72,7 @@ def test_open_recovers_a_controller_left_in_echo_2(sim):
 
 
 def test_command_strips_echo_and_blank_lines(driver):
-    assert driver.command("PRINT POS") == ["0.000"]
+    assert driver.command("PRINT POS") == ["0"]
     assert driver.command("ACCL = 1500") == []
     assert driver.print_value("ACCL") == "1500"
     assert driver.print_value("MVG") == "FALSE"
@@ -126,8 +126,16 @@ def test_parse_status_reads_every_field():
     assert status.program_time_s == 12.345
 
 
+def rate_program(label: str, steps: list[tuple[float, float]]) -> list[str]:
+    """A test program in the dialect, stepping through (rate, dwell_s) with the library."""
+    lines = [f"LBL {label}", "PT = 0", "K = 0"]
+    for index, (rate, dwell_s) in enumerate(steps):
+        lines += [f"STEP = {index}", f"CMD = {rate}", f"DWL = {dwell_s}", "CALL WRSTEP"]
+    return lines + ["BR WDONE"]
+
+
 def test_status_lines_carry_the_program_clock(driver, clock):
-    driver.upload_program("tick", [(0.0, 0.3), (50.0, 0.3)])
+    driver.upload(rate_program("tick", [(0.0, 0.3), (50.0, 0.3)]))
     started_s = clock.now_s()
     driver.start_program("tick")
     statuses = run_to_end(driver)
@@ -146,8 +154,9 @@ def test_set_variable_writes_a_user_variable(driver):
 
 
 def test_upload_program_and_run_it(driver):
-    driver.upload_program("ramp3", [(0.0, 0.5), (150.0, 1.0), (-150.0, 1.0), (0.0, 0.5)])
-    assert driver.command("LIST ramp3")[:3] == ["LBL ramp3", "SLEW 0", "DELAY 500"]
+    program = rate_program("ramp3", [(0.0, 0.5), (150.0, 1.0), (-150.0, 1.0), (0.0, 0.5)])
+    driver.upload(program)
+    assert driver.listing("ramp3") == program
     driver.start_program("ramp3")
     statuses = run_to_end(driver)
     assert [s.commanded_rate_dps for s in statuses if s.state is State.STEP_END] == [
@@ -156,13 +165,14 @@ def test_upload_program_and_run_it(driver):
     assert statuses[-1].state is State.DONE and driver.position_deg is not None
 
 
-def test_upload_refuses_bad_steps(driver):
-    with pytest.raises(ValueError, match="at least one"):
-        driver.upload_program("empty", [])
-    with pytest.raises(ValueError, match=r"step 1: expected \(rate_dps, dwell_s\)"):
-        driver.upload_program("neg", [(0.0, 1.0), (10.0, -1.0)])
-    with pytest.raises(ValueError, match="program label"):
-        driver.upload_program("waytoolongname", [(0.0, 1.0)])
+def test_upload_refused_line_raises_with_its_code_and_leaves_program_mode(driver):
+    with pytest.raises(DeviceError, match="error 4013"):
+        driver.upload(["LBL bad", "FROB 3"])
+    with pytest.raises(DeviceError, match="error 5001"):
+        driver.upload(["LBL bad2", "NOSUCH = 1"])
+    assert driver.print_value("MVG") == "FALSE"  # back in immediate mode
+    with pytest.raises(DeviceError, match="program label"):
+        driver.listing("waytoolongname")
 
 
 def test_commands_during_a_program_keep_its_status_lines(driver):
@@ -177,19 +187,21 @@ def test_commands_during_a_program_keep_its_status_lines(driver):
     assert driver.malformed_lines == 0
 
 
-def test_stop_aborts_the_program_and_the_table(driver, motion, clock):
+def test_stop_ends_the_program_and_the_table(driver, motion, clock):
     driver.start_program("gyrtst2p")
     while driver.read_status(10.0).step_index < 2:
         pass
     driver.stop()
-    assert run_to_end(driver)[-1].state is State.ABORT
+    # ESC ends the program where it is: it prints nothing more (no ABORT line).
+    while driver.read_status(0.3) is not None:
+        pass
     clock.sleep(motion.arrival_s() + motion.settle_time_s - clock.now_s())
     assert driver.print_value("MVG") == "FALSE"
     assert motion.state_at(clock.now_s()).rate_dps == pytest.approx(0.0, abs=0.05)
 
 
 def test_garbled_controller_is_counted_never_crashes(driver, sim):
-    driver.upload_program("long", [(0.0, 100.0), (10.0, 1.0)])  # outlasts the garbled spell
+    driver.upload(rate_program("long", [(0.0, 100.0), (10.0, 1.0)]))  # outlasts the garble
     driver.start_program("long")
     assert driver.read_status(10.0) is not None
     sim.garble = 1.0

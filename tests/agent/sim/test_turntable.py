@@ -31,7 +31,7 @@ def motion(clock: SimClock) -> TableMotion:
 @pytest.fixture
 def sim(clock, motion):
     pty = PtyDevice()
-    table = SimTurntable(pty, motion, clock, status_period_s=0.5)
+    table = SimTurntable(pty, motion, clock)
     table.start()
     yield table
     table.stop()
@@ -95,7 +95,7 @@ def test_power_up_banner_then_prompt(clock, motion):
 
 
 def test_echo_value_blank_line_prompt(port):
-    assert send(port, "PRINT POS") == b"PRINT POS\r\n0.000\r\n\r\n>"
+    assert send(port, "PRINT POS") == b"PRINT POS\r\n0\r\n\r\n>"
     assert send(port, "PRINT MVG") == b"PRINT MVG\r\nFALSE\r\n\r\n>"
     assert send(port, 'PRINT "ver ",VER," ser ",SER') == (
         b'PRINT "ver ",VER," ser ",SER\r\nver 1.552 ser NSC1S-0001\r\n\r\n>'
@@ -119,7 +119,7 @@ def test_error_code_persists_until_cleared(port):
 
 def test_echo_modes(port):
     assert send(port, "ECHO=1") == b"ECHO=1\r\n>"  # the reply comes before the mode changes
-    assert send(port, "PRINT VEL") == b"0.000\r\n\r\n>"
+    assert send(port, "PRINT VEL") == b"0\r\n\r\n>"
     port.write(b"ECHO=2\r")
     port.write(b"SLEW 0\r")  # no echo, no prompt in ECHO = 2
     port.write(b"PRINT ECHO\r")
@@ -155,10 +155,10 @@ def test_mova_movr_and_pos_frame(port, motion, clock):
     send(port, "MOVA 190")  # 90 degrees of travel
     clock.sleep(motion.arrival_s() - clock.now_s() + 0.05)
     assert motion.state_at(clock.now_s()).angle_deg == pytest.approx(90.0)
-    assert send(port, "PRINT POS").split(b"\r\n")[1] == b"190.000"
+    assert send(port, "PRINT POS").split(b"\r\n")[1] == b"190"
     send(port, "MOVR -45")
     clock.sleep(motion.arrival_s() - clock.now_s() + 0.05)
-    assert send(port, "PRINT POS").split(b"\r\n")[1] == b"145.000"
+    assert send(port, "PRINT POS").split(b"\r\n")[1] == b"145"
 
 
 def test_munit_converts_user_units(port, motion, clock):
@@ -169,30 +169,94 @@ def test_munit_converts_user_units(port, motion, clock):
     assert float(send(port, "PRINT VEL").split(b"\r\n")[1]) == pytest.approx(2.0, abs=1e-3)
 
 
+HOP = ["LBL hop", "PT = 0", "K = 0", "STEP = 0", "CMD = 50", "DWL = 0.5", "CALL WRSTEP",
+       "STEP = 1", "CMD = 0", "DWL = 0.5", "CALL WRSTEP", "BR WDONE"]
+
+
 def test_program_entry_list_and_label_start(port, sim):
-    for line in ("PGM 1000", "LBL hop", "SLEW 50", "DELAY 500", "SLEW 0", "DELAY 500", "END"):
+    assert send(port, "PGM 1000").endswith(b">")
+    for line in HOP[:4]:
         assert send(port, line).endswith(b">")
     assert send(port, "FROB", b"?").endswith(b"?")  # still in program mode: not a program line
+    for line in HOP[4:]:
+        assert send(port, "  " + line + "   ' comments are not stored").endswith(b">")
     assert send(port, "PGM").endswith(b">")
     listing = send(port, "LIST hop").split(b"\r\n")[1:-2]
-    assert listing == [b"LBL hop", b"  SLEW 50", b"  DELAY 500", b"  SLEW 0", b"  DELAY 500",
-                       b"END"]
+    assert listing == [line.encode() for line in HOP]
     port.write(b"hop\r")  # typing the label runs it
     output = read_until(port, b"\r\n", timeout_s=10.0)
+    # Wait on the program's own last line, never a fixed time: the CI box may be slow.
     while b" DONE " not in output:
         output += read_until(port, b"\r\n", timeout_s=10.0)
     assert output.startswith(b"hop\r\n>ST ")
     states = [line.split()[5] for line in output.decode().split("\r\n") if line.startswith("ST ")]
-    assert states[0] == "RUN" and states.count("STEPEND") == 2
+    assert states[0] == "RUN" and states.count("STEPEND") == 2 and states[-1] == "DONE"
+
+
+def error_after(port, line: str) -> bytes:
+    """Send a line the controller must refuse; return PRINT ERROR's code and clear it."""
+    assert send(port, line, b"?").endswith(b"?"), line
+    code = send(port, "PRINT ERROR").split(b"\r\n")[1]
+    send(port, "ERROR = 0")
+    return code
+
+
+def entry_error(port, line: str) -> bytes:
+    """Enter `line` in a program block; return the code it was refused with (read after
+    leaving program mode, where PRINT ERROR would be a program line)."""
+    send(port, "PGM 100")
+    send(port, "LBL broken")
+    assert send(port, line, b"?").endswith(b"?"), line
+    send(port, "PGM")
+    code = send(port, "PRINT ERROR").split(b"\r\n")[1]
+    send(port, "ERROR = 0")
+    return code
+
+
+def test_the_dialect_refuses_with_its_error_codes(port, sim):
+    assert error_after(port, "FROB 3") == b"4013"           # unknown keyword
+    assert error_after(port, "SLEW 10 +") == b"4013"        # malformed expression
+    assert error_after(port, "PRINT NOSUCH") == b"5001"     # bad variable
+    assert error_after(port, "VEL = 3") == b"5001"          # read-only
+    assert error_after(port, "DELAY 100") == b"4013"        # only in a program
+    assert entry_error(port, "FROB 3") == b"4013"           # unknown keyword in a program
+    assert entry_error(port, "NOSUCH = 1") == b"5001"       # undeclared variable
+    assert entry_error(port, "LBL WTICK") == b"8004"        # the library has that label
+    assert entry_error(port, "EXEC quick") == b"4013"       # typed only, never stored
+    send(port, "PGM 100")
+    assert send(port, "SLEW 10", b"?").endswith(b"?")       # a block starts with LBL
+    send(port, "LBL broken")
+    send(port, "BR NOWHERE")
+    send(port, "PGM")
+    assert error_after(port, "EXEC broken") == b"8003"      # undefined label
+    assert error_after(port, "EXEC nosuch") == b"8001"      # no such program
+    assert error_after(port, "LIST nosuch") == b"8001"
+
+
+def test_runtime_fault_stops_the_program_with_its_code(driver):
+    driver.upload(["LBL div0", "X = 1 / STEP", "PRINT \"not reached\""])
+    driver.command("STEP = 0")
+    driver.start_program("div0")
+    assert driver.read_status(0.5) is None
+    assert driver.print_value("ERROR") == "9001"
 
 
 def test_exec_errors(port, sim):
-    assert send(port, "EXEC nosuch", b"?").endswith(b"?")
-    assert send(port, "PRINT ERROR").split(b"\r\n")[1] == b"8001"
-    send(port, "ERROR = 0")
-    send(port, "RADIUS = 0")
-    assert send(port, "EXEC acctst", b"?").endswith(b"?")
-    assert send(port, "PRINT ERROR").split(b"\r\n")[1] == b"9001"
+    assert error_after(port, "EXEC nosuch") == b"8001"
+    for line in ("PGM 100", "LBL forever", "DELAY 1000", "BR forever", "PGM"):
+        send(port, line)
+    send(port, "EXEC forever")
+    assert error_after(port, "EXEC quick") == b"8002"  # one program at a time
+    assert error_after(port, "PGM 100") == b"8002"     # no entry while it runs
+    port.write(b"\x1b")
+    read_until(port, b"#\r\n>")
+    assert send(port, "EXEC quick").endswith(b">")
+
+
+def test_acctst_refuses_a_bad_radius_by_its_own_abort(driver):
+    driver.command("RADIUS = 0")
+    driver.start_program("acctst")
+    assert run_to_end(driver)[-1][0].state is State.ABORT
 
 
 PROGRAM_STEPS = {
