@@ -50,6 +50,7 @@ from agent.devices.interfaces import (
     TurntableController,
     WimuSample,
 )
+from agent.program_sync import check_program
 from app.contracts.channels import CHANNELS
 from app.contracts.orientation import Mount
 from app.contracts.profiles import RADIUS_VARIABLE, Profile, check_radius, get_profile
@@ -185,7 +186,7 @@ class Capture:
                  request: CaptureRequest, run_dir: Path, sample_rate_hz: float = 200.0,
                  on_status: Callable[[dict], None] | None = None,
                  on_step: Callable[[CapturedStep], None] | None = None,
-                 status_interval_s: float = 0.15, status_timeout_s: float = 2.0,
+                 status_interval_s: float = 0.15, status_timeout_s: float = 1.5,
                  sample_timeout_s: float = 2.0) -> None:
         """`status_timeout_s` (wall): a controller silent this long ends the run as an error;
         `sample_timeout_s` (wall): so does a base station that sends none of the unit's
@@ -264,13 +265,17 @@ class Capture:
             for pump in pumps:
                 if pump.is_alive():
                     pump.join()
-            self.turntable.stop()
+            stop_failed = self.turntable.stop()
+            if stop_failed is not None:
+                reason = stop_failed if reason is None else f"{reason}; {stop_failed}"
             self._write_ready_steps(every=True)
             counts = self._run_counts()
             self._writer.update(outcome=outcome, reason=reason, finished_at=_utc_now(),
+                                stop_failed=stop_failed,
                                 unit_id=self._unit_id, first_sequence=self._clock.first_sequence,
                                 packets={"accepted": counts.accepted, "rejected": counts.rejected})
-            self._report(final={"outcome": outcome, "reason": reason})
+            self._report(final={"outcome": outcome, "reason": reason,
+                                "stop_failed": stop_failed})
         return CaptureResult(outcome, reason, self._steps_written, self.run_dir, counts)
 
     def _discard_stale_samples(self) -> None:
@@ -311,6 +316,8 @@ class Capture:
 
     def _start_program(self) -> None:
         try:
+            # Never start a program that is not the one this software was written for.
+            self._program = check_program(self.turntable, self.profile.program)
             if self.profile.needs_radius:
                 self.turntable.set_variable(RADIUS_VARIABLE,
                                             check_radius(self.profile.name, self.request.radius_m))
@@ -319,6 +326,14 @@ class Capture:
             raise _RunEnded("error", f"turntable unplugged: {exc}") from exc
         except DeviceError as exc:
             raise _RunEnded("error", f"turntable controller: {exc}") from exc
+
+    def _check_version(self) -> None:
+        """The program's PV line, once it has come, names the version checked before EXEC."""
+        printed = getattr(self.turntable, "program_version", None)
+        expected = (self._program.label, self._program.version)
+        if printed is not None and printed != expected:
+            raise _RunEnded("error", f"turntable controller runs program {printed[0]} version "
+                                     f"{printed[1]}, expected {expected[0]} {expected[1]}")
 
     def _follow_program(self) -> tuple[str, str | None]:
         last_status_wall_s = self._last_samples_wall_s = time.monotonic()
@@ -387,6 +402,7 @@ class Capture:
     def _on_table_status(self, status: TableStatus, program_s: float) -> bool:
         """Apply one status line, of program time program_s; True when the program is done."""
         self._status = status
+        self._check_version()
         self._record.add_status(program_s, status.rate_dps)
         if status.estop or status.state is TestState.ESTOP:
             raise _RunEnded("aborted", "e-stop pressed")

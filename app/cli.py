@@ -18,6 +18,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "import": ("app.import_cli", "upload a run directory (older captures, other tools) to the "
                "server"),
     "agent": ("agent.station_cli", "connect a station to the server and run what it asks"),
+    "programs": ("agent.programs_cli", "check or upload the turntable controller's stored "
+                 "programs"),
     "serve": ("app.serve_cli", "run the web server"),
     "demo": ("app.demo_cli", "server on embedded SQLite plus a simulated station"),
     "user": ("app.user_cli:user", "add users (operator, qa, admin)"),

@@ -54,8 +54,12 @@ class TurntableController(Protocol):
     def set_variable(self, name: str, value: float) -> None:
         """Set a controller variable a stored program reads (e.g. the mounting radius)."""
 
-    def stop(self) -> None:
-        """Stop motion and any running program now (ESC, then SSTP 1). Never raises."""
+    def listing(self, label: str) -> list[str]:
+        """The stored program block `label` as the controller lists it (DeviceError if none)."""
+
+    def stop(self) -> str | None:
+        """Stop motion and any running program now (ESC, then SSTP 1). Never raises: returns
+        None when the controller took the stop, else why the table may still be turning."""
 
     def close(self) -> None:
         """Release the port. Never raises."""

@@ -138,14 +138,16 @@ class MicroLynx:
             raise DeviceError(f"expected a finite value for {name}, got {value!r}")
         self.command(f"{name} = {value:.10g}")
 
-    def stop(self) -> None:
+    def stop(self) -> str | None:
         if self._port is None:
-            return
+            return "the turntable port is not open: the table was not commanded to stop"
         try:
             self._escape()
             self.command("SSTP 1")
         except DeviceError as exc:
             log.warning("turntable stop incomplete: %s", exc)
+            return f"the stop command failed, the table may still be turning: {exc}"
+        return None
 
     def close(self) -> None:
         port, self._port = self._port, None
@@ -205,7 +207,8 @@ class MicroLynx:
         """`LIST label`: the block's lines as the controller stores them."""
         if not LABEL_PATTERN.fullmatch(label):
             raise DeviceError(f"expected a program label of 1-8 letters/digits, got {label!r}")
-        return self.command(f"LIST {label}")
+        # A long program takes seconds at 9600 baud (about 1 s per 1000 characters).
+        return self.command(f"LIST {label}", timeout_s=max(self.answer_timeout_s, 30.0))
 
     # -- framing --------------------------------------------------------------------------
 

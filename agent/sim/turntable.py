@@ -49,9 +49,12 @@ class SimTurntable:
         self.motion = motion
         self.clock = clock
         self.serial_number = serial_number
-        # Fault switches: fraction of output lines corrupted (0..1); silent = answers nothing.
+        # Fault switches: fraction of output lines corrupted (0..1); silent = answers nothing;
+        # mute = answers commands but what programs PRINT goes nowhere (a controller whose
+        # programs were written without status lines, or print to another port).
         self.garble = 0.0
         self.silent = False
+        self.mute = False
         self._rng = random.Random(garble_seed)
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -158,6 +161,8 @@ class SimTurntable:
         )
 
     def _emit_program_line(self, line: str) -> None:
+        if self.mute:
+            return
         # A program's PRINT waits while the operator is half-way through typing a line, so
         # the echo of a command is never split by a status line.
         (self._deferred if self._line else self._out).append(line + "\r\n")
