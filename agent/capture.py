@@ -395,9 +395,11 @@ class Capture:
         self._other_unit_samples += len(samples) - len(ours)
         if not ours:
             return
-        self._last_samples_wall_s = wall_s
-        t_s = self._clock.seconds(np.array([s.sequence for s in ours]), wall_s)
-        self._record.add_samples(t_s, np.stack([s.codes for s in ours]).astype(np.int32))
+        t_s, kept = self._clock.seconds(np.array([s.sequence for s in ours]), wall_s)
+        if kept.any():
+            self._last_samples_wall_s = wall_s
+            codes = np.stack([s.codes for s, keep in zip(ours, kept, strict=True) if keep])
+            self._record.add_samples(t_s, codes.astype(np.int32))
 
     def _on_table_status(self, status: TableStatus, program_s: float) -> bool:
         """Apply one status line, of program time program_s; True when the program is done."""
@@ -501,7 +503,11 @@ class Capture:
                     if count - start.rejected.get(reason, 0)}
         if self._other_unit_samples:
             rejected[OTHER_UNIT] = self._other_unit_samples
-        return PacketCounts(now.accepted - start.accepted - self._other_unit_samples, rejected)
+        # Packets the WIMU clock refused (duplicate, reordered, replayed) are not data either.
+        rejected.update(self._clock.dropped)
+        dropped = sum(self._clock.dropped.values())
+        return PacketCounts(now.accepted - start.accepted - self._other_unit_samples - dropped,
+                            rejected)
 
     def _report(self, final: dict | None = None) -> None:
         if self.on_status is None:

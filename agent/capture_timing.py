@@ -42,32 +42,77 @@ _MAX_EXTRAPOLATION_WALL_S = 0.1
 # Status lines whose offsets the program clock takes a low quantile of (10 s of a 0.1 s
 # status period): enough that many came promptly, recent enough to follow a slow drift.
 _RECENT_STATUS_LINES = 100
+# A counter jump is believed up to this multiple of the time elapsed (at the clock's rate)
+# plus this much WIMU time: bursts come late and in lumps, never from the future.
+_GAP_RATE_MARGIN = 1.5
+_GAP_SLACK_S = 1.0
 _OFFSET_QUANTILE = 0.1
 
 
 class DeviceClock:
-    """WIMU time from its 16-bit packet counter (unwrapped), and an estimate of WIMU "now"."""
+    """WIMU time from its 16-bit packet counter (unwrapped), and an estimate of WIMU "now".
+
+    Only a packet that moves the counter forward, by no more than the time since the last one
+    allows, moves the clock. Any other is dropped and counted in `dropped` by reason:
+    "duplicate" (the same counter again), "reordered" (up to a second behind the newest, so
+    it came late), "replayed" (further behind, or further ahead than the WIMU can have
+    counted since the last packet: an old packet sent again after the counter wrapped). So
+    one bad packet can never move the clock for the rest of the run.
+    """
 
     def __init__(self, sample_rate_hz: float) -> None:
         self.sample_rate_hz = sample_rate_hz
         self.first_sequence: int | None = None
         self.latest_s = 0.0
+        self.dropped: dict[str, int] = {}
         self._last_raw = 0
         self._unwrapped = 0
+        self._last_wall_s = 0.0
         self._recent: collections.deque[tuple[float, float]] = collections.deque(
             maxlen=_RECENT_BURSTS)
 
-    def seconds(self, sequences: np.ndarray, wall_s: float) -> np.ndarray:
-        """Seconds since the run's first sample for one burst of sequences, arrived at wall_s."""
-        if self.first_sequence is None:
-            self.first_sequence = self._last_raw = int(sequences[0])
-        steps = np.diff(np.concatenate(([self._last_raw], sequences))) % _SEQUENCE_MODULO
-        unwrapped = self._unwrapped + np.cumsum(steps)
-        self._last_raw, self._unwrapped = int(sequences[-1]), int(unwrapped[-1])
-        t_s = unwrapped / self.sample_rate_hz
-        self.latest_s = float(t_s[-1])
-        self._recent.append((wall_s, self.latest_s))
-        return t_s
+    def seconds(self, sequences: np.ndarray, wall_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(seconds since the run's first sample, kept) for one burst of sequences arrived
+        at wall_s: `kept` marks the samples that moved the clock, t_s holds only theirs."""
+        kept = np.zeros(len(sequences), dtype=bool)
+        t_s: list[int] = []
+        max_gap = self._max_forward_gap(wall_s)
+        for index, raw in enumerate(int(s) for s in sequences):
+            if self.first_sequence is None:
+                self.first_sequence = self._last_raw = raw
+            elif (reason := self._refusal(raw, max_gap)) is not None:
+                self.dropped[reason] = self.dropped.get(reason, 0) + 1
+                continue
+            else:
+                self._unwrapped += (raw - self._last_raw) % _SEQUENCE_MODULO
+                self._last_raw = raw
+            kept[index] = True
+            t_s.append(self._unwrapped)
+        times_s = np.array(t_s, dtype=float) / self.sample_rate_hz
+        if len(times_s):
+            self.latest_s = float(times_s[-1])
+            self._last_wall_s = wall_s
+            self._recent.append((wall_s, self.latest_s))
+        return times_s, kept
+
+    def _refusal(self, raw: int, max_gap: int) -> str | None:
+        gap = (raw - self._last_raw) % _SEQUENCE_MODULO
+        if gap == 0:
+            return "duplicate"
+        if gap >= _SEQUENCE_MODULO // 2:  # behind the newest
+            behind = _SEQUENCE_MODULO - gap
+            return "reordered" if behind <= self.sample_rate_hz else "replayed"
+        return "replayed" if gap > max_gap else None
+
+    def _max_forward_gap(self, wall_s: float) -> int:
+        """How far the counter can have moved since the last kept packet: the time since,
+        at the clock's rate, with room for a late burst; half the counter until the rate
+        is known."""
+        if not self.running:
+            return _SEQUENCE_MODULO // 2 - 1
+        elapsed_s = self._rate() * max(wall_s - self._last_wall_s, 0.0)
+        allowed_s = _GAP_RATE_MARGIN * elapsed_s + _GAP_SLACK_S
+        return min(int(allowed_s * self.sample_rate_hz), _SEQUENCE_MODULO // 2 - 1)
 
     @property
     def running(self) -> bool:

@@ -32,8 +32,9 @@ from app.contracts.calibration import ChannelCalibration
 from app.contracts.unit_calibration import UnitCalibration as UnitRecord
 
 RUN_KINDS = ("calibration", "verification", "rerun")
-RUN_STATUSES = ("queued", "running", "completed", "aborted", "error")
-RUN_FINISHED = ("completed", "aborted", "error")
+# "incomplete": the station said completed, but fewer steps were stored than planned.
+RUN_STATUSES = ("queued", "running", "completed", "incomplete", "aborted", "error")
+RUN_FINISHED = ("completed", "incomplete", "aborted", "error")
 QA_STATES = ("pending", "approved", "rejected")
 ROLES = ("operator", "qa", "admin")
 TOKEN_SCOPES = ("export",)

@@ -182,18 +182,42 @@ def finish_run(session: Session, run_id: int, outcome: str, reason: str | None,
         raise Invalid(f"run outcome {outcome!r}: expected one of {', '.join(FINISH_OUTCOMES)}")
     run = get_run(session, run_id)
     if run.status in RUN_FINISHED:
-        if run.status == outcome:
+        if _same_outcome(run.status, outcome):
             return run
         raise Conflict(f"run {run_id} already finished as {run.status}; cannot mark it {outcome}")
     if header is not None:
         run.header = header
     run.packets_accepted, run.packets_rejected = _packet_counts(run.header)
+    if outcome == "completed":
+        outcome, reason = _completeness(session, run, reason)
     run.status, run.reason, run.finished_at = outcome, reason, utcnow()
     if outcome == "completed":
         calibrations.analyse_finished_run(session, run)
         session.flush()
         unit_calibrations.after_run(session, run)
     return run
+
+
+def _same_outcome(status: str, outcome: str) -> bool:
+    """A station's "completed" is what the server stored as "incomplete" (steps missing)."""
+    return status == outcome or (status, outcome) == ("incomplete", "completed")
+
+
+def _completeness(session: Session, run: Run, reason: str | None) -> tuple[str, str | None]:
+    """("completed", reason), or ("incomplete", why) when fewer steps are stored than the
+    header's steps_total planned (some were refused or lost): such a run is not calibrated,
+    since its calibration would pretend to a complete profile."""
+    planned = (run.header or {}).get("steps_total")
+    if not isinstance(planned, int) or isinstance(planned, bool):
+        return "completed", reason
+    stored = set(session.scalars(select(Step.index).where(Step.run_id == run.id)))
+    missing = [index for index in range(planned) if index not in stored]
+    if not missing:
+        return "completed", reason
+    shown = ", ".join(str(i) for i in missing[:10]) + (", ..." if len(missing) > 10 else "")
+    why = (f"incomplete: {planned - len(missing)} of {planned} planned steps stored (missing "
+           f"{shown}); not calibrated: run the profile again")
+    return "incomplete", why if not reason else f"{reason}; {why}"
 
 
 def report_finished(session: Session, run_id: int, *, station_name: str, outcome: str,
@@ -213,7 +237,7 @@ def report_finished(session: Session, run_id: int, *, station_name: str, outcome
         run.header = header
         run.packets_accepted, run.packets_rejected = _packet_counts(header)
         changed = True
-    if outcome != run.status:
+    if not _same_outcome(run.status, outcome):
         note = (f"{run.status} on the server before the station reported; the station "
                 f"reported {outcome} with {steps_total} steps"
                 + (f" ({reason})" if reason else ""))

@@ -171,3 +171,18 @@ def test_provisioned_station_token_from_settings(settings, database_url):
         with pytest.raises(Invalid, match="at least 32"):
             stations.provision(session, "x", "short")
     app.state.engine.dispose()
+
+
+def test_a_run_with_steps_missing_ends_incomplete_and_uncalibrated(session, station_name):
+    run = _new_run(session, station_name)
+    header = {**quick_header("WIMU-1"), "steps_total": 6}
+    runs.mark_started(session, run.id, header)
+    for index in (0, 1, 2, 4):  # step 3 was refused or lost; 5 never came
+        runs.store_step(session, run.id, **quick_step(index))
+    finished = runs.finish_run(session, run.id, "completed", None)
+    assert finished.status == "incomplete"
+    assert finished.reason == ("incomplete: 4 of 6 planned steps stored (missing 3, 5); "
+                               "not calibrated: run the profile again")
+    assert finished.calibrations == []
+    runs.finish_run(session, run.id, "completed", None)  # the station's resend changes nothing
+    assert runs.get_run(session, run.id).status == "incomplete"
