@@ -29,6 +29,11 @@ __all__ = ["DEFAULT_MUNIT", "FIRMWARE_VERSION", "MICROSTEPS_PER_REV", "SimTurnta
 
 ESC = 0x1B
 _MAX_WAIT_WALL_S = 0.02  # the thread re-checks the program and e-stop at least this often
+# ...and at most this often: a program's 10 ms ticks are 1 ms of wall time at x10, and waking
+# for each would take the interpreter (and the GIL of a test running the agent in-process)
+# a thousand times a second. The program keeps its own time (agent.sim.mxlang.executor), so
+# running a few ticks at once only delays the lines it prints, by less than this.
+_MIN_WAIT_WALL_S = 0.004
 
 
 class SimTurntable:
@@ -122,7 +127,8 @@ class SimTurntable:
                 now_s = self.clock.now_s()
                 wake_s = self.controller.poll(now_s)
                 self._flush()
-            wait_wall_s = min(max(self.clock.wall_seconds(wake_s - now_s), 0.0), _MAX_WAIT_WALL_S)
+            wait_wall_s = min(max(self.clock.wall_seconds(wake_s - now_s), _MIN_WAIT_WALL_S),
+                              _MAX_WAIT_WALL_S)
             try:
                 data = self.pty.read(timeout_s=wait_wall_s)
             except (EOFError, OSError):
