@@ -22,8 +22,16 @@ Samples of another unit id than the first one seen (a second WIMU in range of th
 station) are not part of the run: they are counted as rejected, "other_unit". A base
 station that sends none of the unit's samples for `sample_timeout_s` ends the run.
 
-Whatever ends the run, the table is commanded to stop and every closed step stays on disk.
-The capture opens and closes no port: its caller owns the devices.
+Whatever ends the run, the table is commanded to stop (a stop that fails is in the run's
+reason and its header's `stop_failed`) and every closed step stays on disk. Before EXEC the
+program and the library on the controller are compared with the repository's
+(agent.program_sync); a run never starts one that differs. The capture opens and closes no
+port: its caller owns the devices.
+
+Rooms: the request and result types are agent.capture_request, the steps and their windows
+agent.capture_steps, time agent.capture_timing; what one run() builds up is one _RunState.
+This module is the run's life cycle and event loop (about 340 lines: kept together so the
+order of teardown, which matters, reads in one place).
 """
 from __future__ import annotations
 
@@ -33,12 +41,20 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
+from agent.capture_request import (
+    CapturedStep,
+    CaptureRequest,
+    CaptureResult,
+    run_header,
+    validate_request,
+)
+from agent.capture_steps import RunEnded, StepTracker, Window
 from agent.capture_timing import DeviceClock, ProgramClock, SampleRecord
 from agent.devices.interfaces import (
     BaseStationReader,
@@ -51,11 +67,9 @@ from agent.devices.interfaces import (
     WimuSample,
 )
 from agent.program_sync import check_program
-from app.contracts.channels import CHANNELS
-from app.contracts.orientation import Mount
-from app.contracts.profiles import RADIUS_VARIABLE, Profile, check_radius, get_profile
+from agent.programs import StoredProgram
+from app.contracts.profiles import RADIUS_VARIABLE, check_radius
 from app.contracts.rundir import RunDirWriter
-from app.contracts.version import software_version
 
 # How long the capture waits for an event: bounds how late abort() and silence are seen.
 _POLL_S = 0.05
@@ -64,65 +78,7 @@ _PUMP_POLL_S = 0.01
 # After the program's DONE, how long (wall) the last step may wait for its samples to arrive.
 _FINAL_SAMPLES_WAIT_S = 1.0
 OTHER_UNIT = "other_unit"
-
-
-@dataclass(frozen=True)
-class CaptureRequest:
-    profile: str
-    device_serial: str
-    orientation: str = "+z"
-    radius_m: float | None = None
-    operator: str = ""
-    station: str = ""
-    run_id: str | None = None
-    device_model: str = "tyndall-imu-v3"
-    settle_s: float = 0.25
-
-
-@dataclass(frozen=True)
-class CapturedStep:
-    index: int
-    commanded_rate_dps: float
-    t_s: np.ndarray             # WIMU time since the run's first sample
-    table_rate_dps: np.ndarray  # the rate the controller last reported when the sample came
-    codes: np.ndarray           # int32, (samples, channels) in CHANNELS order
-    file: Path
-
-
-@dataclass(frozen=True)
-class CaptureResult:
-    outcome: str                # "completed" | "aborted" | "error"
-    reason: str | None
-    steps: int
-    run_dir: Path
-    counts: PacketCounts        # this run's packets only
-
-
-class _RunEnded(Exception):
-    """Internal: the run is over, as `outcome` ("aborted" or "error"), for `reason`."""
-
-    def __init__(self, outcome: str, reason: str) -> None:
-        super().__init__(reason)
-        self.outcome = outcome
-        self.reason = reason
-
-
-def _utc_now() -> str:
-    return datetime.now(UTC).isoformat(timespec="milliseconds")
-
-
-
-def validate_request(request: CaptureRequest) -> tuple[Profile, Mount]:
-    """The request's profile and mount; ValueError saying what was expected if it is bad."""
-    profile = get_profile(request.profile)
-    mount = Mount.parse(request.orientation)
-    if not request.device_serial.strip():
-        raise ValueError("device_serial is empty: expected the serial number on the unit")
-    if not (math.isfinite(request.settle_s) and request.settle_s >= 0):
-        raise ValueError(f"settle_s must be a number of seconds >= 0, got {request.settle_s!r}")
-    if profile.needs_radius:
-        check_radius(profile.name, request.radius_m)
-    return profile, mount
+__all__ = ["Capture", "CaptureRequest", "CaptureResult", "CapturedStep", "validate_request"]
 
 
 class _Pump(threading.Thread):
@@ -155,28 +111,30 @@ class _Pump(threading.Thread):
 
 
 @dataclass
-class _Step:
-    """One step as the controller's status lines describe it, in program time."""
+class _RunState:
+    """What one call of Capture.run() builds up, from the first sample to the last step."""
 
-    index: int
-    commanded_rate_dps: float
-    last_running_s: float                 # its latest RUN line
-    settled_s: float | None = None        # its first line not accelerating (rate steps)
-    # Azimuth: its first line at rest since the table last moved. Printed after the table
-    # arrived, however late the controller got round to it, so the pause lies after it.
-    rested_s: float | None = None
+    writer: RunDirWriter
+    counts_at_start: PacketCounts
+    clock: DeviceClock
+    steps: StepTracker
+    started_wall_s: float = field(default_factory=time.monotonic)
+    record: SampleRecord = field(default_factory=SampleRecord)
+    events: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
+    program: StoredProgram | None = None
+    steps_written: int = 0
+    unit_id: int | None = None
+    other_unit_samples: int = 0
+    last_report_wall_s: float = -math.inf
+    last_samples_wall_s: float = 0.0
+
+    @property
+    def program_clock(self) -> ProgramClock:
+        return self.steps.program_clock
 
 
-@dataclass
-class _Window:
-    """An ended step's window in program time; mapped onto WIMU time when it is cut, by
-    then with the best mapping the status lines have given. `from_s` None: the segment
-    starts where the one before it was cut (azimuth)."""
-
-    index: int
-    commanded_rate_dps: float
-    from_s: float | None
-    until_s: float
+def _utc_now() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
 
 
 class Capture:
@@ -213,7 +171,6 @@ class Capture:
         self.sample_timeout_s = sample_timeout_s
         self.run_id = request.run_id or uuid.uuid4().hex
         self.planned_steps = self.profile.steps(request.radius_m)
-        self._continuous = self.profile.stimulus == "azimuth"
         self._abort_reason: str | None = None
         self._abort_lock = threading.Lock()
         self._aborted = threading.Event()
@@ -228,26 +185,18 @@ class Capture:
     # -- the run ---------------------------------------------------------------------------
 
     def run(self) -> CaptureResult:
-        self._started_wall_s = time.monotonic()
+        started_wall_s = time.monotonic()
         self._discard_stale_samples()
         counts = self.base_station.counts
-        self._counts_at_start = PacketCounts(counts.accepted, dict(counts.rejected))
-        self._clock = DeviceClock(self.sample_rate_hz)
-        self._program_clock = ProgramClock()
-        self._record = SampleRecord()
-        self._status: TableStatus | None = None
-        self._open: _Step | None = None
-        self._closing: list[_Window] = []
-        # Azimuth segments tile WIMU time: each one starts where the one before it was cut.
-        self._segment_from_s = -math.inf
-        self._steps_written = 0
-        self._unit_id: int | None = None
-        self._other_unit_samples = 0
-        self._last_report_wall_s = -math.inf
-        self._writer = RunDirWriter(self.run_dir, self._header())
-        self._events: queue.SimpleQueue = queue.SimpleQueue()
-        pumps = [_Pump("base station", self.base_station.read_samples, self._events),
-                 _Pump("turntable", self.turntable.read_status, self._events)]
+        self._run = run = _RunState(
+            writer=RunDirWriter(self.run_dir, self._header()),
+            counts_at_start=PacketCounts(counts.accepted, dict(counts.rejected)),
+            clock=DeviceClock(self.sample_rate_hz),
+            steps=StepTracker(self.profile.stimulus == "azimuth", self.request.settle_s,
+                              ProgramClock()),
+            started_wall_s=started_wall_s)
+        pumps = [_Pump("base station", self.base_station.read_samples, run.events),
+                 _Pump("turntable", self.turntable.read_status, run.events)]
         outcome: str = "error"
         reason: str | None = "capture failed"
         try:
@@ -256,7 +205,7 @@ class Capture:
                 pump.start()
             outcome, reason = self._follow_program()
             self._finish_closing_steps()
-        except _RunEnded as ended:
+        except RunEnded as ended:
             outcome, reason = ended.outcome, ended.reason
         finally:
             # Teardown always runs. The pumps first: the driver has one caller at a time.
@@ -270,13 +219,13 @@ class Capture:
                 reason = stop_failed if reason is None else f"{reason}; {stop_failed}"
             self._write_ready_steps(every=True)
             counts = self._run_counts()
-            self._writer.update(outcome=outcome, reason=reason, finished_at=_utc_now(),
-                                stop_failed=stop_failed,
-                                unit_id=self._unit_id, first_sequence=self._clock.first_sequence,
-                                packets={"accepted": counts.accepted, "rejected": counts.rejected})
+            run.writer.update(outcome=outcome, reason=reason, finished_at=_utc_now(),
+                              stop_failed=stop_failed, unit_id=run.unit_id,
+                              first_sequence=run.clock.first_sequence,
+                              packets={"accepted": counts.accepted, "rejected": counts.rejected})
             self._report(final={"outcome": outcome, "reason": reason,
                                 "stop_failed": stop_failed})
-        return CaptureResult(outcome, reason, self._steps_written, self.run_dir, counts)
+        return CaptureResult(outcome, reason, self._run.steps_written, self.run_dir, counts)
 
     def _discard_stale_samples(self) -> None:
         # What the port buffered while nobody read was sampled before the run.
@@ -286,62 +235,41 @@ class Capture:
             pass  # the sample pump meets it again and ends the run with its reason
 
     def _header(self) -> dict:
-        stimulus = self.profile.stimulus
-        # The azimuth validation integrates the gyro on the up axis, like a rate test.
-        axis, sign = self.mount.aligned("centripetal" if stimulus == "centripetal" else "rate")
-        return {
-            "device_serial": self.request.device_serial,
-            "device_model": self.request.device_model,
-            "stimulus": stimulus,
-            "radius_m": self.request.radius_m if stimulus == "centripetal" else None,
-            "centripetal_sign": sign if stimulus == "centripetal" else None,
-            "sample_rate_hz": self.sample_rate_hz,
-            "channels": [{"name": n, "kind": k, "unit": u} for n, k, u in CHANNELS],
-            "orientation": str(self.mount),
-            "aligned_axis": axis,
-            "aligned_sign": sign,
-            "profile": self.profile.name,
-            "program": self.profile.program,
-            "steps_total": len(self.planned_steps),
-            "settle_s": self.request.settle_s,
-            "station": self.request.station,
-            "operator": self.request.operator,
-            "run_id": self.run_id,
-            "started_at": _utc_now(),
-            "finished_at": None,
-            "outcome": None,
-            "reason": None,
-            "software_version": software_version(),
-        }
+        return run_header(self.request, self.profile, self.mount, self.sample_rate_hz,
+                          run_id=self.run_id, steps_total=len(self.planned_steps),
+                          started_at=_utc_now())
 
     def _start_program(self) -> None:
         try:
             # Never start a program that is not the one this software was written for.
-            self._program = check_program(self.turntable, self.profile.program)
+            self._run.program = check_program(self.turntable, self.profile.program)
             if self.profile.needs_radius:
                 self.turntable.set_variable(RADIUS_VARIABLE,
                                             check_radius(self.profile.name, self.request.radius_m))
             self.turntable.start_program(self.profile.program)
         except DeviceUnplugged as exc:
-            raise _RunEnded("error", f"turntable unplugged: {exc}") from exc
+            raise RunEnded("error", f"turntable unplugged: {exc}") from exc
         except DeviceError as exc:
-            raise _RunEnded("error", f"turntable controller: {exc}") from exc
+            raise RunEnded("error", f"turntable controller: {exc}") from exc
 
     def _check_version(self) -> None:
         """The program's PV line, once it has come, names the version checked before EXEC."""
         printed = getattr(self.turntable, "program_version", None)
-        expected = (self._program.label, self._program.version)
-        if printed is not None and printed != expected:
-            raise _RunEnded("error", f"turntable controller runs program {printed[0]} version "
-                                     f"{printed[1]}, expected {expected[0]} {expected[1]}")
+        program = self._run.program
+        if printed is None or program is None:
+            return
+        expected = (program.label, program.version)
+        if printed != expected:
+            raise RunEnded("error", f"turntable controller runs program {printed[0]} version "
+                                    f"{printed[1]}, expected {expected[0]} {expected[1]}")
 
     def _follow_program(self) -> tuple[str, str | None]:
-        last_status_wall_s = self._last_samples_wall_s = time.monotonic()
+        last_status_wall_s = self._run.last_samples_wall_s = time.monotonic()
         while True:
             if self._aborted.is_set():
-                raise _RunEnded("aborted", self._abort_reason or "operator abort")
+                raise RunEnded("aborted", self._abort_reason or "operator abort")
             try:
-                source, wall_s, item = self._events.get(timeout=_POLL_S)
+                source, wall_s, item = self._run.events.get(timeout=_POLL_S)
             except queue.Empty:
                 source = None
             if source == "turntable":
@@ -352,22 +280,22 @@ class Capture:
                 self._on_event(source, wall_s, item)
             now_wall_s = time.monotonic()
             if now_wall_s - last_status_wall_s > self.status_timeout_s:
-                raise _RunEnded("error", self._silence_reason())
-            if now_wall_s - self._last_samples_wall_s > self.sample_timeout_s:
-                raise _RunEnded("error", self._no_samples_reason())
+                raise RunEnded("error", self._silence_reason())
+            if now_wall_s - self._run.last_samples_wall_s > self.sample_timeout_s:
+                raise RunEnded("error", self._no_samples_reason())
             self._write_ready_steps()
             self._report()
 
     def _on_event(self, source: str, wall_s: float, item) -> bool:
         """One pump event; True when it is the status that ends the program."""
         if isinstance(item, DeviceUnplugged):
-            raise _RunEnded("error", f"{source} unplugged: {item}")
+            raise RunEnded("error", f"{source} unplugged: {item}")
         if isinstance(item, DeviceError):
-            raise _RunEnded("error", f"{source}: {item}")
+            raise RunEnded("error", f"{source}: {item}")
         if source == "turntable":
-            device_now_s = self._clock.now_s(wall_s) if self._clock.running else None
+            device_now_s = self._run.clock.now_s(wall_s) if self._run.clock.running else None
             return self._on_table_status(
-                item, self._program_clock.date(item.program_time_s, device_now_s))
+                item, self._run.program_clock.date(item.program_time_s, device_now_s))
         self._on_samples(wall_s, item)
         return False
 
@@ -383,88 +311,36 @@ class Capture:
                 f"(expected one per status period while a program runs)")
 
     def _no_samples_reason(self) -> str:
-        whose = "" if self._unit_id is None else f" of unit {self._unit_id}"
+        whose = "" if self._run.unit_id is None else f" of unit {self._run.unit_id}"
         return (f"base station sent no samples{whose} for {self.sample_timeout_s:g} s "
                 f"(expected {self.sample_rate_hz:g} per second; check that the WIMU is on "
                 f"and in range)")
 
     def _on_samples(self, wall_s: float, samples: list[WimuSample]) -> None:
-        if self._unit_id is None:
-            self._unit_id = samples[0].unit_id
-        ours = [s for s in samples if s.unit_id == self._unit_id]
-        self._other_unit_samples += len(samples) - len(ours)
+        if self._run.unit_id is None:
+            self._run.unit_id = samples[0].unit_id
+        ours = [s for s in samples if s.unit_id == self._run.unit_id]
+        self._run.other_unit_samples += len(samples) - len(ours)
         if not ours:
             return
-        t_s, kept = self._clock.seconds(np.array([s.sequence for s in ours]), wall_s)
+        t_s, kept = self._run.clock.seconds(np.array([s.sequence for s in ours]), wall_s)
         if kept.any():
-            self._last_samples_wall_s = wall_s
+            self._run.last_samples_wall_s = wall_s
             codes = np.stack([s.codes for s, keep in zip(ours, kept, strict=True) if keep])
-            self._record.add_samples(t_s, codes.astype(np.int32))
+            self._run.record.add_samples(t_s, codes.astype(np.int32))
 
     def _on_table_status(self, status: TableStatus, program_s: float) -> bool:
         """Apply one status line, of program time program_s; True when the program is done."""
-        self._status = status
         self._check_version()
-        self._record.add_status(program_s, status.rate_dps)
-        if status.estop or status.state is TestState.ESTOP:
-            raise _RunEnded("aborted", "e-stop pressed")
-        if status.state is TestState.ABORT:
-            raise _RunEnded("aborted", "the turntable controller stopped the program before "
-                                       "it finished")
-        if status.state is TestState.DONE:
-            if self._open is not None:
-                self._end_step(self._open.last_running_s)
-            return True
-        if status.state is TestState.RUN:
-            step = self._open
-            if step is not None and step.index != status.step_index:
-                # Its step-end line was lost: end it at the last status that saw it running.
-                self._end_step(step.last_running_s)
-                step = None
-            if step is None:
-                step = self._open = _Step(status.step_index, status.commanded_rate_dps,
-                                          program_s)
-            step.commanded_rate_dps = status.commanded_rate_dps
-            step.last_running_s = program_s
-            if status.accelerating or status.rate_dps != 0.0:
-                step.rested_s = None
-            elif step.rested_s is None:
-                step.rested_s = program_s
-            if step.settled_s is None and not status.accelerating:
-                step.settled_s = program_s
-        elif status.state is TestState.STEP_END and self._open is not None:
-            self._end_step(program_s)
-        return False
-
-    def _end_step(self, ended_s: float) -> None:
-        """Close the open step, which ended at program time ended_s."""
-        step, self._open = self._open, None
-        if step is None:
-            return
-        if self._continuous:
-            # Mid-pause: the table is at rest there, whichever way the timing errs.
-            rested_s = ended_s if step.rested_s is None else step.rested_s
-            from_s, until_s = None, (rested_s + ended_s) / 2.0
-        else:
-            from_s, until_s = step.settled_s, ended_s
-            if from_s is None:
-                from_s = until_s = ended_s  # it never stopped accelerating: no samples
-        self._closing.append(_Window(step.index, step.commanded_rate_dps, from_s, until_s))
-
-    def _device_bounds(self, window: _Window) -> tuple[float, float]:
-        """The window in WIMU time: from_s <= t < until_s."""
-        device_s = self._program_clock.device_s
-        if window.from_s is None:
-            return self._segment_from_s, device_s(window.until_s)
-        settle_s = self.request.settle_s
-        return device_s(window.from_s) + settle_s, device_s(window.until_s) - settle_s
+        self._run.record.add_status(program_s, status.rate_dps)
+        return self._run.steps.on_status(status, program_s)
 
     def _finish_closing_steps(self) -> None:
         """After DONE: let the samples of the last step arrive, then write it."""
         deadline_s = time.monotonic() + _FINAL_SAMPLES_WAIT_S
-        while self._closing and time.monotonic() < deadline_s:
+        while self._run.steps.closing and time.monotonic() < deadline_s:
             try:
-                source, wall_s, item = self._events.get(timeout=_POLL_S)
+                source, wall_s, item = self._run.events.get(timeout=_POLL_S)
             except queue.Empty:
                 continue
             if source != "turntable":
@@ -473,22 +349,22 @@ class Capture:
 
     def _write_ready_steps(self, every: bool = False) -> None:
         """Write each ended step whose samples have all arrived (or all of them: `every`)."""
-        while self._closing and (every or (
-                self._program_clock.ready
-                and self._clock.latest_s >= self._device_bounds(self._closing[0])[1])):
-            self._write_step(self._closing.pop(0))
+        steps = self._run.steps
+        while steps.closing and (every or steps.ready(self._run.clock.latest_s)):
+            self._write_step(steps.closing.pop(0))
 
-    def _write_step(self, window: _Window) -> None:
-        from_s, until_s = self._device_bounds(window)
-        if self._continuous:
-            self._segment_from_s = until_s  # segments tile WIMU time as they are cut
-        t_s, rate_dps, codes = self._record.cut(from_s, until_s, self._program_clock)
+    def _write_step(self, window: Window) -> None:
+        steps = self._run.steps
+        from_s, until_s = steps.bounds(window)
+        if steps.continuous:
+            steps.segment_from_s = until_s  # segments tile WIMU time as they are cut
+        t_s, rate_dps, codes = self._run.record.cut(from_s, until_s, self._run.program_clock)
         extra: dict = {"samples": len(t_s)}
-        if self._continuous and 0 <= window.index < len(self.planned_steps):
+        if steps.continuous and 0 <= window.index < len(self.planned_steps):
             extra["stop_angle_deg"] = self.planned_steps[window.index].stop_angle_deg
-        path = self._writer.write_step(window.index, window.commanded_rate_dps, t_s, rate_dps,
-                                       codes, **extra)
-        self._steps_written += 1
+        path = self._run.writer.write_step(window.index, window.commanded_rate_dps, t_s,
+                                           rate_dps, codes, **extra)
+        self._run.steps_written += 1
         if self.on_step is not None:
             self.on_step(CapturedStep(window.index, window.commanded_rate_dps, t_s, rate_dps,
                                       codes, path))
@@ -497,38 +373,38 @@ class Capture:
 
     def _run_counts(self) -> PacketCounts:
         """This run's packets: the reader's counts since the start, less the other units'."""
-        now, start = self.base_station.counts, self._counts_at_start
+        now, start = self.base_station.counts, self._run.counts_at_start
         rejected = {reason: count - start.rejected.get(reason, 0)
                     for reason, count in now.rejected.items()
                     if count - start.rejected.get(reason, 0)}
-        if self._other_unit_samples:
-            rejected[OTHER_UNIT] = self._other_unit_samples
+        if self._run.other_unit_samples:
+            rejected[OTHER_UNIT] = self._run.other_unit_samples
         # Packets the WIMU clock refused (duplicate, reordered, replayed) are not data either.
-        rejected.update(self._clock.dropped)
-        dropped = sum(self._clock.dropped.values())
-        return PacketCounts(now.accepted - start.accepted - self._other_unit_samples - dropped,
+        rejected.update(self._run.clock.dropped)
+        dropped = sum(self._run.clock.dropped.values())
+        return PacketCounts(now.accepted - start.accepted - self._run.other_unit_samples - dropped,
                             rejected)
 
     def _report(self, final: dict | None = None) -> None:
         if self.on_status is None:
             return
         now_wall_s = time.monotonic()
-        if final is None and now_wall_s - self._last_report_wall_s < self.status_interval_s:
+        if final is None and now_wall_s - self._run.last_report_wall_s < self.status_interval_s:
             return
-        self._last_report_wall_s = now_wall_s
-        status = self._status
+        self._run.last_report_wall_s = now_wall_s
+        status = self._run.steps.status
         counts = self._run_counts()
         message = {
             "table_rate_dps": status.rate_dps if status else 0.0,
             "accelerating": status.accelerating if status else False,
             "step_index": status.step_index if status else None,
             "steps_total": len(self.planned_steps),
-            "steps_written": self._steps_written,
+            "steps_written": self._run.steps_written,
             "estop": status.estop if status else False,
             "state": status.state.value if status else TestState.IDLE.value,
             "packets_accepted": counts.accepted,
             "packets_rejected": counts.rejected,
-            "elapsed_s": now_wall_s - self._started_wall_s,
+            "elapsed_s": now_wall_s - self._run.started_wall_s,
         }
         if final is not None:
             message.update(final=True, **final)
