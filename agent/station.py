@@ -22,13 +22,14 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from agent.capture import Capture, CapturedStep, CaptureRequest
 from agent.devices.base_station import TinyOsBaseStation
-from agent.devices.interfaces import DeviceError
+from agent.devices.interfaces import BaseStationReader, DeviceError, TurntableController
 from agent.devices.microlynx import MicroLynx
 from agent.link import Link
 from agent.spool import Spool
@@ -64,10 +65,18 @@ class _ActiveRun:
 
 class StationAgent:
     def __init__(self, server_url: str, token: str, turntable_url: str,
-                 base_station_url: str, data_dir: Path, station_name: str | None = None,
+                 base_station_url: str, data_dir: Path, station_name: str | None = None, *,
+                 turntable_factory: Callable[[], TurntableController] | None = None,
+                 base_station_factory: Callable[[], BaseStationReader] | None = None,
                  **link_options) -> None:
+        """The factories make an unopened driver for each run (default: MicroLynx on
+        turntable_url, TinyOsBaseStation on base_station_url): another dialect, or a device
+        in-process, is a factory."""
         self.turntable_url = turntable_url
         self.base_station_url = base_station_url
+        self._new_turntable = turntable_factory or (lambda: MicroLynx(turntable_url))
+        self._new_base_station = base_station_factory or (
+            lambda: TinyOsBaseStation(base_station_url))
         self.data_dir = Path(data_dir)
         self.runs_dir = self.data_dir / "runs"
         self.reported_dir = self.data_dir / "reported"
@@ -164,7 +173,7 @@ class StationAgent:
     def _stop_table(self) -> None:
         """Command the table to stop (open() itself aborts a running program); an absent or
         unplugged controller cannot be turning the table under our program, so it is logged."""
-        turntable = MicroLynx(self.turntable_url)
+        turntable = self._new_turntable()
         try:
             turntable.open()
             turntable.stop()
@@ -228,9 +237,9 @@ class StationAgent:
         turntable = base_station = None
         outcome, reason, steps = "error", "capture failed", 0
         try:
-            turntable = MicroLynx(self.turntable_url)
+            turntable = self._new_turntable()
             log.info("run %s: turntable %s", command.run_id, turntable.open())
-            base_station = TinyOsBaseStation(self.base_station_url)
+            base_station = self._new_base_station()
             request = CaptureRequest(profile=command.profile, device_serial=command.device_serial,
                                      orientation=command.orientation, radius_m=command.radius_m,
                                      operator=command.operator, station=self.station_name

@@ -246,3 +246,9 @@ class TinyOsBaseStation:
 
     def close(self) -> None:
         self._close_port()
+
+    def __enter__(self) -> TinyOsBaseStation:
+        return self  # the port opens at the first read
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()

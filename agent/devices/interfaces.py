@@ -102,5 +102,10 @@ class DeviceError(Exception):
     """A device answered wrongly or stopped answering; the message says what was expected."""
 
 
+class BadProgramLabel(DeviceError, ValueError):
+    """A program label the dialect cannot name (MicroLYNX: 1-8 letters/digits, a letter
+    first); raised before anything is sent, by every call that takes a label."""
+
+
 class DeviceUnplugged(DeviceError):
     """The port went away (EIO, no data on a ready fd, the file vanished)."""

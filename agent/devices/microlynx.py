@@ -19,7 +19,13 @@ from collections import deque
 
 import serial
 
-from agent.devices.interfaces import DeviceError, DeviceUnplugged, TableStatus, TestState
+from agent.devices.interfaces import (
+    BadProgramLabel,
+    DeviceError,
+    DeviceUnplugged,
+    TableStatus,
+    TestState,
+)
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +53,14 @@ ERROR_MEANINGS = {
     8005: "RET without CALL, or CALLs nested too deep",
     9001: "value out of range",
 }
+
+
+def check_label(label: str) -> str:
+    """The label, if the dialect can name it; BadProgramLabel saying what was expected."""
+    if not LABEL_PATTERN.fullmatch(label):
+        raise BadProgramLabel(f"expected a program label of 1-8 letters/digits (a letter "
+                              f"first), got {label!r}")
+    return label
 
 
 def error_meaning(code: int) -> str:
@@ -115,9 +129,7 @@ class MicroLynx:
         return f"VER = {self.print_value('VER')} SER = {self.print_value('SER')}"
 
     def start_program(self, name: str) -> None:
-        if not LABEL_PATTERN.fullmatch(name):
-            raise DeviceError(f"expected a program label of 1-8 letters/digits, got {name!r}")
-        self.command(f"EXEC {name}")
+        self.command(f"EXEC {check_label(name)}")
 
     def read_status(self, timeout_s: float) -> TableStatus | None:
         deadline_s = time.monotonic() + timeout_s
@@ -148,6 +160,13 @@ class MicroLynx:
             log.warning("turntable stop incomplete: %s", exc)
             return f"the stop command failed, the table may still be turning: {exc}"
         return None
+
+    def __enter__(self) -> MicroLynx:
+        self.open()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
 
     def close(self) -> None:
         port, self._port = self._port, None
@@ -205,8 +224,7 @@ class MicroLynx:
 
     def listing(self, label: str) -> list[str]:
         """`LIST label`: the block's lines as the controller stores them."""
-        if not LABEL_PATTERN.fullmatch(label):
-            raise DeviceError(f"expected a program label of 1-8 letters/digits, got {label!r}")
+        check_label(label)
         # A long program takes seconds at 9600 baud (about 1 s per 1000 characters).
         return self.command(f"LIST {label}", timeout_s=max(self.answer_timeout_s, 30.0))
 

@@ -70,3 +70,26 @@ def test_a_run_left_capturing_is_ended_once_with_its_unspooled_step(peer, tmp_pa
     finally:
         again.stop()
     assert len(peer.received) == 2 and len(peer.hellos) == 2 and peer.hellos[1].pending == []
+
+
+def test_the_agent_makes_its_devices_with_the_factories_it_was_given(peer, tmp_path):
+    """No pty: a pyserial loopback stands where a controller would answer, so the stop of the
+    interrupted run is attempted through the factory's driver, and its silence tolerated."""
+    from agent.devices.microlynx import MicroLynx
+
+    _killed_mid_capture(tmp_path)
+    made: list[MicroLynx] = []
+
+    def turntable() -> MicroLynx:
+        made.append(MicroLynx("loop://", answer_timeout_s=0.2))
+        return made[-1]
+
+    agent = StationAgent(peer.url, "token-1", "unused", "unused", tmp_path,
+                         station_name="lab-1", turntable_factory=turntable,
+                         backoff_initial_s=0.02, backoff_max_s=0.2)
+    agent.start()
+    try:
+        wait_until(lambda: len(peer.received) == 2)
+    finally:
+        agent.stop()
+    assert len(made) == 1 and made[0].url == "loop://"

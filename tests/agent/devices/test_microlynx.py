@@ -260,3 +260,20 @@ def test_spy_url_opens_the_same_controller(sim, tmp_path):
     assert controller.open().startswith("VER = 1.552")
     controller.close()
     assert trace.stat().st_size > 0  # the hex-dump tracer saw the exchange
+
+
+def test_a_bad_label_is_one_error_type_before_anything_is_sent(driver):
+    from agent.devices.interfaces import BadProgramLabel
+
+    for call in (driver.start_program, driver.listing):
+        with pytest.raises(BadProgramLabel, match="1-8 letters/digits"):
+            call("waytoolongname")
+    with pytest.raises(ValueError):  # it is a ValueError too: bad input, not a device fault
+        driver.start_program("9lives")
+
+
+def test_the_driver_is_a_context_manager(sim):
+    with MicroLynx(sim.pty.path) as controller:
+        assert controller.print_value("VER") == "1.552"
+    with pytest.raises(DeviceError, match="not open"):
+        controller.print_value("VER")
