@@ -14,6 +14,9 @@ in run.json) has its table stopped and is ended "error"; one whose capture had e
 with its own outcome. A step on disk that never reached the spool (killed between the two
 writes) is sent from its CSV; steps held in the spool are resent by the link as usual. So a run
 is finished once, and no step on disk is left unsent.
+
+About 330 lines: the run's worker and the restart recovery share the ledger and the run
+directory's layout, and splitting them would put the "reported once" rule in two places.
 """
 from __future__ import annotations
 

@@ -14,6 +14,10 @@ Transfer of channel c with input x (its sensing-axis stimulus, in the channel's 
 (or replaced by `overflow_code` outside them: the HMC5843 reads -4096 on overflow).
 The triad inputs are x = M @ stimulus with M the triad's misalignment/cross-axis matrix
 (unit diagonal: scale lives in the sensitivity); the gyros add G @ specific_force.
+
+About 390 lines: the truth, its JSON round trip and the transfer it defines are one model;
+kept together so a parameter's draw, its meaning and its use read in one place (splitting
+the truth file's I/O out would leave a module of one function).
 """
 from __future__ import annotations
 
