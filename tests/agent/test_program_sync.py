@@ -5,8 +5,6 @@ import time
 
 import pytest
 
-from agent.capture import Capture, CaptureRequest
-from agent.devices.base_station import TinyOsBaseStation
 from agent.devices.interfaces import DeviceError
 from agent.devices.microlynx import MicroLynx
 from agent.program_sync import ProgramMismatch, check_program, check_programs, upload_programs
@@ -14,12 +12,11 @@ from agent.programs import listing, read_source, stored_program
 from agent.sim.clock import SimClock
 from agent.sim.motion import TableMotion
 from agent.sim.pty import PtyDevice
-from agent.sim.station import SimulatedStation
 from agent.sim.turntable import SimTurntable
-from agent.sim.wimu import UnitTruth
 from app.cli import main
 from app.contracts.profiles import PROFILES
 from app.contracts.rundir import read_run_dir
+from tests.agent.test_capture import Bench
 
 
 @pytest.fixture
@@ -88,31 +85,9 @@ def test_programs_command_uploads_and_checks(empty_controller, capsys):
     assert main(["programs", "--turntable", "/dev/nonexistent-port"]) == 2
 
 
-class Rig:
-    def __init__(self) -> None:
-        self.station = SimulatedStation(UnitTruth.from_seed(3), time_scale=10.0).start()
-        self.turntable = MicroLynx(self.station.turntable_path)
-        self.turntable.open()
-        self.base_station = TinyOsBaseStation(self.station.base_station_path)
-
-    def capture(self, run_dir, **options) -> Capture:
-        return Capture(self.turntable, self.base_station, CaptureRequest("quick", "SN-1"),
-                       run_dir, **options)
-
-    def at_rest(self) -> bool:
-        motion = self.station.motion
-        end_s = max(motion.arrival_s(), self.station.clock.now_s()) + motion.settle_time_s
-        return abs(motion.state_at(end_s + 1.0).rate_dps) < 1e-6
-
-    def close(self) -> None:
-        self.turntable.close()
-        self.base_station.close()
-        self.station.stop()
-
-
 @pytest.fixture
 def rig():
-    bench = Rig()
+    bench = Bench()
     yield bench
     bench.close()
 
@@ -124,7 +99,7 @@ def test_capture_refuses_a_profile_whose_program_differs(rig, tmp_path):
     assert result.outcome == "error" and result.steps == 0
     assert "program quick on the controller differs" in result.reason
     assert read_run_dir(tmp_path / "run").header["reason"] == result.reason
-    assert rig.at_rest()
+    assert rig.table_comes_to_rest()
     with pytest.raises(DeviceError, match="8001"):
         rig.turntable.listing("nosuch")
 
@@ -137,5 +112,4 @@ def test_controller_printing_nothing_but_prompts_ends_within_2_s(rig, tmp_path):
     assert result.outcome == "error"
     assert result.reason.startswith("turntable controller silent: no status line for 1.5 s")
     assert elapsed_s < 2.0 + 1.0  # the 1.5 s time-out, the stop and the teardown
-    assert rig.turntable.print_value("MVG") == "FALSE" or rig.at_rest()
-    assert rig.at_rest()
+    assert rig.table_comes_to_rest()
