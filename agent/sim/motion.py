@@ -79,6 +79,7 @@ class TableMotion:
         self._lock = threading.Lock()
         self._segments: list[_Segment] = [(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
         self._snapshot = np.array(self._segments, dtype=float)
+        self.observed_until_s = 0.0  # the latest time anyone has read the motion at
 
     # -- commands -------------------------------------------------------------------------
 
@@ -151,6 +152,9 @@ class TableMotion:
         """(angle_deg, rate_dps, accel_dps2) at simulated times t_s (any shape)."""
         seg = self._snapshot
         t = np.asarray(t_s, dtype=float)
+        if t.size:
+            # What has been looked at (the WIMU's samples) is the past no command may rewrite.
+            self.observed_until_s = max(self.observed_until_s, float(t.max()))
         idx = np.clip(np.searchsorted(seg[:, 0], t, side="right") - 1, 0, len(seg) - 1)
         t0, angle0, rate0, accel, transient, ripple = (seg[idx, k] for k in range(6))
         u = np.maximum(t - t0, 0.0)

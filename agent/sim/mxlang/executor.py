@@ -4,8 +4,8 @@ The executor keeps its own program time: statements take no time, `DELAY ms` mov
 exactly ms, and `HOLD 2` to the end of the last motion command. `run_until(now_s)` executes
 every statement due by now_s and returns when the program next needs to run, so a thread
 that wakes late catches up with the program's timing intact (a controller's timer does not
-run late because the host is busy). Reads happen at the program's time; a motion command
-happens no earlier than now (the machine's choice: what the WIMU sampled stays true).
+run late because the host is busy). Reads happen at the program's time; so do motion
+commands, no earlier than the machine allows (what the WIMU sampled stays true).
 
 A fault while running (a division by zero, a motion refused) stops the program with its
 error code set, as the controller does; `error_code` says which.
