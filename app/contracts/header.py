@@ -18,8 +18,8 @@ from app.contracts.orientation import Mount, OrientationError
 
 OUTCOMES = ("completed", "aborted", "error")
 # What the capture adds to run.json as the run goes and at its end (agent/capture.py).
-FINAL_FIELDS = frozenset({"steps", "finished_at", "outcome", "reason", "packets", "unit_id",
-                          "first_sequence"})
+FINAL_FIELDS = frozenset({"steps", "finished_at", "outcome", "reason", "stop_failed", "packets",
+                          "unit_id", "first_sequence"})
 MAX_HEADER_CHANNELS = 64
 Sign = Literal[1, -1]
 Name = Annotated[str, Field(min_length=1, max_length=64)]
@@ -94,6 +94,7 @@ class RunHeader(_Strict):
     finished_at: str | None = Field(None, max_length=40)
     outcome: Literal["completed", "aborted", "error"] | None = None
     reason: str | None = Field(None, max_length=2000)
+    stop_failed: str | None = Field(None, max_length=2000)  # the table may still be turning
     packets: PacketCounts | None = None
     unit_id: Count | None = None
     first_sequence: Count | None = None

@@ -85,3 +85,26 @@ def test_a_run_killed_before_its_run_started_was_spooled_sends_it_first(peer, tm
     assert [(m.type, getattr(m, "index", None)) for m in peer.received] == [
         ("run_started", None), ("step", 0), ("step", 1), ("run_finished", None)]
     assert peer.received[0].header["device_serial"] == "A"
+
+
+def test_the_agent_makes_its_devices_with_the_factories_it_was_given(peer, tmp_path):
+    """No pty: a pyserial loopback stands where a controller would answer, so the stop of the
+    interrupted run is attempted through the factory's driver, and its silence tolerated."""
+    from agent.devices.microlynx import MicroLynx
+
+    _killed_mid_capture(tmp_path)
+    made: list[MicroLynx] = []
+
+    def turntable() -> MicroLynx:
+        made.append(MicroLynx("loop://", answer_timeout_s=0.2))
+        return made[-1]
+
+    agent = StationAgent(peer.url, "token-1", "unused", "unused", tmp_path,
+                         station_name="lab-1", turntable_factory=turntable,
+                         backoff_initial_s=0.02, backoff_max_s=0.2)
+    agent.start()
+    try:
+        wait_until(lambda: len(peer.received) == 2)
+    finally:
+        agent.stop()
+    assert len(made) == 1 and made[0].url == "loop://"
