@@ -43,14 +43,15 @@ class SimBaseStation:
     """Streams a simulated unit's packets to `pty` (the agent opens `pty.path`).
 
     `fault_counts` says what the simulator did: sent, dropped, corrupted, out_of_range,
-    glitched, silenced (samples generated while silent, never sent) and other_unit (packets
-    sent by the second unit).
+    glitched, silenced (samples generated while silent, never sent), other_unit (packets
+    sent by the second unit) and overflow_bytes (dropped because the host did not take them
+    within `fifo_wait_s`).
     """
 
     def __init__(self, pty: PtyDevice, clock: SimClock, motion, truth: UnitTruth, mount: Mount,
                  radius_m: float = 0.0, tilt_deg: float = 0.0, sample_rate_hz: float = 200.0,
                  seed: int = 0, *, am_type: int = wimu_packet.WIMU_AM_TYPE,
-                 chunk_wall_s: float = 0.015):
+                 chunk_wall_s: float = 0.015, fifo_wait_s: float | None = None):
         self.pty = pty
         self.clock = clock
         self.motion = motion
@@ -61,6 +62,9 @@ class SimBaseStation:
         self.sample_rate_hz = float(sample_rate_hz)
         self.am_type = am_type
         self.chunk_wall_s = chunk_wall_s
+        # How long the base station's FIFO holds bytes the host has not taken before it drops
+        # them (mid-frame, as a UART overflow does: the reader then sees a CRC failure).
+        self.fifo_wait_s = chunk_wall_s if fifo_wait_s is None else fifo_wait_s
         self.model = SensorModel(truth, sample_rate_hz, seed)
         # One generator per fault, drawing a fixed number of values per sample, so the
         # faults hit the same samples whatever the chunking.
@@ -74,7 +78,7 @@ class SimBaseStation:
         self.other_unit_id: int | None = None
         self.fault_counts = dict.fromkeys(
             ("sent", "dropped", "corrupted", "out_of_range", "glitched", "silenced",
-             "other_unit"), 0)
+             "other_unit", "overflow_bytes"), 0)
         self._next_index: int | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -114,7 +118,8 @@ class SimBaseStation:
             try:
                 # A base station's FIFO drops what the host does not take; it never holds
                 # the radio: waiting here would send the next chunks late, as a backlog.
-                self.pty.write(self._emit_due(), timeout_s=self.chunk_wall_s)
+                self.fault_counts["overflow_bytes"] += self.pty.write(
+                    self._emit_due(), timeout_s=self.fifo_wait_s)
             except (EOFError, OSError):
                 return  # unplugged
 

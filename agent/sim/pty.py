@@ -43,8 +43,9 @@ class PtyDevice:
                 raise EOFError("pty closed") from exc
             raise
 
-    def write(self, data: bytes, timeout_s: float = 1.0) -> None:
-        """Write what the port takes; what it cannot take within timeout_s is dropped."""
+    def write(self, data: bytes, timeout_s: float = 1.0) -> int:
+        """Write what the port takes; what it cannot take within timeout_s is dropped.
+        Returns the number of bytes dropped."""
         with self._lock:
             if self.closed:
                 raise EOFError("pty unplugged")
@@ -53,12 +54,13 @@ class PtyDevice:
                 _, ready, _ = select.select([], [self._master_fd], [], timeout_s)
                 if not ready:
                     # Nobody is draining the port: drop, as a UART with a full FIFO would.
-                    return
+                    return len(view)
                 try:
                     written = os.write(self._master_fd, view)
                 except BlockingIOError:
                     continue  # the room select() saw is gone: wait for more
                 view = view[written:]
+            return 0
 
     def unplug(self) -> None:
         with self._lock:

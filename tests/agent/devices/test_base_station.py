@@ -1,6 +1,7 @@
 """TinyOsBaseStation over real ptys: hand-made frames, and the SimBaseStation with faults."""
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -16,6 +17,7 @@ from agent.sim.pty import PtyDevice
 from agent.sim.wimu import SensorModel, UnitTruth, kinematics
 from app.contracts.channels import CHANNEL_NAMES
 from app.contracts.orientation import Mount
+from tests.processes import wait_until
 
 CODES = [10, -20, 256, 2211, 2300, 2100, 2212, 2200, 2250, 600, -100, -500, 1229]
 READER_REASONS = {"crc", "short", "escape", "overlong", "protocol", "dispatch", "length",
@@ -115,19 +117,28 @@ def test_closing_the_pty_raises_device_unplugged(pty, reader):
 # --- the simulator behind the pty -----------------------------------------------------
 
 class Rig:
+    # The reader of a loaded CI machine can stall for longer than a real FIFO would wait
+    # (then bytes drop mid-frame and show as CRC failures, which these tests are not about):
+    # the simulated FIFO waits for it instead.
+    FIFO_WAIT_S = 10.0
+
     def __init__(self, pty, rate_dps=100.0, time_scale=50.0, seed=3):
         self.clock = SimClock(time_scale)
         self.motion = TableMotion(self.clock)
         self.motion.command_rate(rate_dps, ramp=False)
         self.truth = UnitTruth.from_seed(seed)
         self.sim = SimBaseStation(pty, self.clock, self.motion, self.truth, Mount.parse("+z"),
-                                  seed=seed)
+                                  seed=seed, fifo_wait_s=self.FIFO_WAIT_S)
         self.reader = TinyOsBaseStation(pty.path)
 
     def run(self, n_samples):
         self.sim.start()
         samples = read_until(self.reader, n_samples)
-        self.sim.stop()
+        # The simulator's last write may wait on the FIFO: keep reading while it stops.
+        stopping = threading.Thread(target=self.sim.stop)
+        stopping.start()
+        samples += drain(self.reader)
+        stopping.join()
         return samples + drain(self.reader)
 
     def span(self, samples):
@@ -229,6 +240,31 @@ def test_high_time_scale_streams_in_chunks_without_loss(rig):
     # However late the simulator's thread wakes, it generates every sample due: none lost.
     assert r.reader.counts.rejected.get("lost", 0) == 0
     assert r.reader.counts.accepted == len(samples) >= 6000
+
+
+def test_a_host_that_stops_reading_overflows_the_fifo_and_no_torn_frame_gets_through(pty):
+    clock = SimClock(50.0)
+    motion = TableMotion(clock)
+    truth = UnitTruth.from_seed(3)
+    sim = SimBaseStation(pty, clock, motion, truth, Mount.parse("+z"), seed=3)
+    reader = TinyOsBaseStation(pty.path)
+    try:
+        sim.start()
+        # Nobody reads: the pty fills, and the FIFO drops bytes mid-frame.
+        wait_until(lambda: sim.fault_counts["overflow_bytes"] > 0, 30.0, "a FIFO overflow")
+        samples = read_until(reader, 2000)  # the buffered start, a gap, then the stream
+        sim.stop()
+        samples += drain(reader)
+    finally:
+        sim.stop()
+        reader.close()
+    assert samples
+    assert reader.counts.rejected.get("lost", 0) > 0
+    assert set(reader.counts.rejected) <= READER_REASONS
+    sequences = [s.sequence for s in samples]
+    assert sequences == sorted(sequences)
+    codes = np.array([s.codes for s in samples])
+    assert np.all((codes >= wimu_packet.CODE_MIN) & (codes <= wimu_packet.CODE_MAX))
 
 
 def test_sim_unplug_raises_device_unplugged(rig):
