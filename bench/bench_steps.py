@@ -3,7 +3,7 @@
 `python -m bench steps [UNITS]` (default 200): the same simulated units (the simulator's
 default truth, bias walk and temperature on; tests/app/calibration/montecarlo.py) run each
 profile's step table (app/contracts/profiles.py: gyrfine, the paper's staircase; gyrdrift, the
-same rates interleaved with returns to zero; gyrdesign, the designed table, within gyrfine's
+same rates interleaved with returns to zero; gyrdesgn, the designed table, within gyrfine's
 table time). Figures: the sensitivity's rms error against each run's true line and its stated
 rms standard error, and the ratio staircase / designed (issue 12's goal: >= 2).
 """
@@ -18,7 +18,7 @@ from tests.app.calibration.montecarlo import StepPlan, monte_carlo
 
 DEFAULT_UNITS = 200
 FIRST_SEED = 20_000
-PROFILES = ("gyrfine", "gyrdrift", "gyrdesign")
+PROFILES = ("gyrfine", "gyrdrift", "gyrdesgn")
 
 
 def main() -> int:
@@ -36,7 +36,7 @@ def main() -> int:
                        "offset_rms_error_lsb", "offset_ci95_coverage", "flagged"])
     by_name = {r["profile"]: r for r in rows}
     gain = (by_name["gyrfine"]["sensitivity_rms_error"]
-            / by_name["gyrdesign"]["sensitivity_rms_error"])
+            / by_name["gyrdesgn"]["sensitivity_rms_error"])
     path = write_results("steps", {"units": units, "first_seed": FIRST_SEED,
                                    "elapsed_s": elapsed_s, "profiles": rows,
                                    "staircase_over_designed_rms": gain})

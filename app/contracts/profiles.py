@@ -132,7 +132,7 @@ DESIGNED_TOP_DPS = 400.0
 DESIGNED_LOW_DPS = (100.0, 200.0, 300.0)
 
 
-def gyrdesign(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
+def gyrdesgn(variables: Mapping[str, float]) -> tuple[PlannedStep, ...]:
     """Designed against drift, within gyrfine's table time: +-100, +-200, +-300 deg/s once and
     +-400 deg/s thirteen times as interleaved pairs of 3 s, a 3 s return to zero after every 4
     pairs, framed by 10 s zero dwells."""
@@ -155,6 +155,12 @@ class Profile:
     stimulus: str           # "rate" | "centripetal" | "azimuth" | "static" (rundir.STIMULI)
     needs_radius: bool
     table: StepTable
+
+    def __post_init__(self) -> None:
+        # The controller stores a program under a label of 1-8 letters and digits.
+        if not (1 <= len(self.program) <= 8 and self.program.isalnum()):
+            raise ValueError(f"profile {self.name!r}: program label {self.program!r} is not "
+                             "1-8 letters and digits, as the controller's labels must be")
 
     @property
     def description(self) -> str:
@@ -210,7 +216,7 @@ PROFILES: dict[str, Profile] = {p.name: p for p in (
     Profile("unitrate", "unitrate", "rate", False, unitrate),
     Profile("static", "static", "static", False, static),
     Profile("gyrdrift", "gyrdrift", "rate", False, gyrdrift),
-    Profile("gyrdesign", "gyrdesign", "rate", False, gyrdesign),
+    Profile("gyrdesgn", "gyrdesgn", "rate", False, gyrdesgn),
 )}
 
 

@@ -78,7 +78,7 @@ def test_bad_review_is_422(client_as, completed_run, body):
 def test_catalog_lists_profiles_and_stations(client_as, station_name):
     client = client_as("operator")
     names = [p["name"] for p in client.get("/api/v1/profiles").json()]
-    assert names == sorted(["acctst", "azimuth", "gyrdesign", "gyrdrift", "gyrfine", "gyrtst2p",
+    assert names == sorted(["acctst", "azimuth", "gyrdesgn", "gyrdrift", "gyrfine", "gyrtst2p",
                             "quick", "static", "unitrate"])
     assert client.get("/api/v1/stations").json()[0] | {"created_at": None} == {
         "name": "bench-1", "revoked": False, "created_at": None, "last_seen_at": None,
