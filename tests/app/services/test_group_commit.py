@@ -9,7 +9,7 @@ from sqlalchemy import func, select
 
 from app.contracts.protocol import RunStarted, Samples, StepMessage
 from app.models import Step
-from app.services import Conflict, ingest, profiles, runs, stations
+from app.services import ingest, profiles, runs, stations
 from app.services.group_commit import StepCommitter
 from tests.fixtures.run_data import quick_header, quick_step
 
@@ -35,9 +35,9 @@ def started_runs(session_factory) -> dict[str, int]:
                                         device_serial=f"WIMU-{i:04d}", profile_name="quick",
                                         orientation="+z", radius_m=None, operator="t").id
         session.commit()
-    for name, run_id in ids.items():
-        ingest.store(session_factory, name, RunStarted(run_id=run_id,
-                                                      header=quick_header("WIMU-0000")))
+    for i, (name, run_id) in enumerate(ids.items()):
+        header = {**quick_header(f"WIMU-{i:04d}"), "station": name}
+        ingest.store(session_factory, name, RunStarted(run_id=run_id, header=header))
     return ids
 
 
@@ -54,8 +54,9 @@ def test_a_group_is_one_transaction_and_a_refused_step_refuses_only_itself(sessi
              (b, _step(started_runs[b], 0)),
              (b, _step(started_runs[b], 0))]     # a resend within the group: stored once
     results = ingest.store_group(session_factory, items)
-    assert [type(r).__name__ for r in results] == ["Stored", "Conflict", "Stored", "Stored"]
-    assert isinstance(results[1], Conflict) and "belongs to station" in str(results[1])
+    assert [type(r).__name__ for r in results] == ["Stored", "Refused", "Stored", "Stored"]
+    assert isinstance(results[1], ingest.Refused) and results[1].code == "foreign_run"
+    assert "belongs to station" in str(results[1])
     assert [r.changed for r in results if isinstance(r, ingest.Stored)] == [True, True, False]
     assert _stored_steps(session_factory) == 2
 
