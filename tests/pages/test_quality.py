@@ -89,14 +89,19 @@ def test_refusal_override_and_certificate(page: Page, server, station, tmp_path)
     for expected in (number, SERIAL, "NSC-2025-0007", "National Rate Lab", QA,
                      "customer deadline", "k = 2"):
         assert expected in text, (expected, text)
-    for label, value, stderr in (("Sensitivity", calibration["sensitivity"],
-                                  calibration["sensitivity_stderr"]),
-                                 ("Zero offset", calibration["zero_offset_lsb"],
-                                  calibration["zero_offset_stderr"])):
+    # U is the budget's expanded uncertainty (Type A and B, k = 2), never less than 2 x the
+    # fit's standard error.
+    expanded = {b["quantity"]: b["expanded"] for b in calibration["result"]["budgets"]}
+    for label, value, stderr, u in (("Sensitivity", calibration["sensitivity"],
+                                     calibration["sensitivity_stderr"], expanded["sensitivity"]),
+                                    ("Zero offset", calibration["zero_offset_lsb"],
+                                     calibration["zero_offset_stderr"],
+                                     expanded["zero_offset_lsb"])):
+        assert u >= 2 * stderr
         shown = re.search(rf"{label}\s+(-?[\d.]+) ± ([\d.]+)", text)
         assert shown, (label, text)
-        assert abs(float(shown.group(1)) - value) <= 2 * stderr / 10
-        assert abs(float(shown.group(2)) - 2 * stderr) <= 0.05 * 2 * stderr
+        assert abs(float(shown.group(1)) - value) <= u / 10
+        assert abs(float(shown.group(2)) - u) <= 0.05 * u
     page.get_by_test_id(f"certificate-{channel}").click()
     expect(page.get_by_test_id("approver")).to_have_text(QA)
     screenshot(page, "21-certificate")
