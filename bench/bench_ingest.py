@@ -62,10 +62,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+# The server takes a step only within its run's plan: gyrtst2p plans 52, enough for --steps.
+PROFILE = "gyrtst2p"
+
+
 def _header(serial: str) -> dict:
     return {"format": "wimucal-run/1", "device_serial": serial, "device_model": "bench",
             "stimulus": "rate", "radius_m": None, "centripetal_sign": None,
-            "sample_rate_hz": SAMPLE_RATE_HZ, "orientation": "+z", "profile": "quick",
+            "sample_rate_hz": SAMPLE_RATE_HZ, "orientation": "+z", "aligned_axis": "z",
+            "aligned_sign": 1, "profile": PROFILE,
             "software_version": "bench",
             "channels": [{"name": n, "kind": k, "unit": u} for n, k, u in CHANNELS], "steps": []}
 
@@ -86,10 +91,11 @@ def _step_frames(run_id: int, steps: int, samples: int, seed: int) -> list[str]:
 class Agent(threading.Thread):
     """One synthetic station: connects and starts its run, then streams on `go`."""
 
-    def __init__(self, url: str, token: str, run_id: int, frames: list[str],
+    def __init__(self, url: str, token: str, run_id: int, serial: str, frames: list[str],
                  go: threading.Barrier) -> None:
         super().__init__(daemon=True)
         self.url, self.token, self.run_id, self.frames, self.go = url, token, run_id, frames, go
+        self.serial = serial
         self.done_at_s: float | None = None
         self.error: BaseException | None = None
 
@@ -103,7 +109,7 @@ class Agent(threading.Thread):
             with connect(self.url, max_size=None) as ws:
                 ws.send(Hello(protocol_version=PROTOCOL_VERSION, token=self.token).to_json())
                 assert parse_server_message(ws.recv(timeout=RECEIVE_TIMEOUT_S)).type == "welcome"
-                ws.send(RunStarted(run_id=self.run_id, header=_header(f"B-{self.run_id}"))
+                ws.send(RunStarted(run_id=self.run_id, header=_header(self.serial))
                         .to_json())
                 self._ack(ws)
                 self.go.wait()
@@ -131,8 +137,13 @@ def _fresh_database(db: str, work: Path) -> str:
     return POSTGRES_BENCH
 
 
+def _serial(station: int, repeat: int) -> str:
+    return f"B{station:02d}-{repeat}"
+
+
 def _provision(database_url: str, n_stations: int, repeats: int) -> list[tuple[str, list[int]]]:
-    """(token, one queued run id per repeat) for each station."""
+    """(token, one queued run id per repeat) for each station; the run of station s in
+    repeat r is for device _serial(s, r)."""
     upgrade_database(database_url)
     engine = make_engine(database_url)
     try:
@@ -142,7 +153,7 @@ def _provision(database_url: str, n_stations: int, repeats: int) -> list[tuple[s
             for s in range(n_stations):
                 _, token = stations.create_station(session, f"bench-{s}")
                 run_ids = [runs.create_run(session, station_name=f"bench-{s}",
-                                           device_serial=f"B{s:02d}-{r}", profile_name="quick",
+                                           device_serial=_serial(s, r), profile_name=PROFILE,
                                            orientation="+z", radius_m=None,
                                            operator="bench").id for r in range(repeats)]
                 provisioned.append((token, run_ids))
@@ -172,9 +183,9 @@ def _serve(database_url: str, work: Path) -> tuple[subprocess.Popen, str]:
 def _stream_once(url: str, provisioned, repeat: int, steps: int, samples: int) -> float:
     """Seconds from the release of every station to the last step's ack."""
     go = threading.Barrier(len(provisioned) + 1)
-    agents = [Agent(url, token, run_ids[repeat],
+    agents = [Agent(url, token, run_ids[repeat], _serial(s, repeat),
                     _step_frames(run_ids[repeat], steps, samples, seed=run_ids[repeat]), go)
-              for token, run_ids in provisioned]
+              for s, (token, run_ids) in enumerate(provisioned)]
     for agent in agents:
         agent.start()
     go.wait()

@@ -41,6 +41,7 @@ from app.contracts.protocol import (  # noqa: E402
     RunFinished,
     RunStarted,
     Samples,
+    ServerError,
     Start,
     Status,
     StepMessage,
@@ -90,7 +91,9 @@ class SyntheticAgent:
                         self.ack_latencies_s.append(time.perf_counter() - self._sent_at[key])
                     self._acked[key].set()
             elif isinstance(message, Start):
-                asyncio.create_task(self._run(ws, message.run_id))
+                asyncio.create_task(self._run(ws, message.run_id, message.device_serial))
+            elif isinstance(message, ServerError):  # say why, ahead of the ack's time-out
+                print(f"station {self.name}: {message.code}: {message.message}", file=sys.stderr)
 
     async def _reliable(self, ws, message) -> None:
         """Send and wait for the ack, as the real agent's spool does before forgetting it."""
@@ -102,8 +105,9 @@ class SyntheticAgent:
         await ws.send(message.to_json())
         await asyncio.wait_for(self._acked[key].wait(), RUN_TIMEOUT_S)
 
-    async def _run(self, ws, run_id: int) -> None:
-        await self._reliable(ws, RunStarted(run_id=run_id, header=quick_header(self.name)))
+    async def _run(self, ws, run_id: int, device_serial: str) -> None:
+        header = {**quick_header(device_serial), "station": self.name}
+        await self._reliable(ws, RunStarted(run_id=run_id, header=header))
         acks = []
         for index in range(len(QUICK_RATES_DPS)):
             await ws.send(Status(run_id=run_id, state="RUN", step_index=index,
