@@ -19,6 +19,7 @@ import httpx
 import pytest
 from playwright.sync_api import Browser, ConsoleMessage, Page, expect, sync_playwright
 
+from app.contracts.profiles import get_profile
 from tests.processes import free_port, stop_process, wait_until  # noqa: F401 (re-exported)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
@@ -210,3 +211,9 @@ def log_in(page: Page, server: Server, username: str, next_path: str = "/") -> N
 def log_out(page: Page) -> None:
     page.get_by_test_id("logout").click()
     page.wait_for_url("**/login")
+
+
+def choose_profile(page: Page, name: str) -> None:
+    """Pick `name` on the start form and wait for the server's answer: the profile's hint."""
+    page.select_option("#profile", name)
+    expect(page.get_by_test_id("profile-hint")).to_have_text(get_profile(name).description)

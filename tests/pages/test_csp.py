@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from playwright.sync_api import Browser, expect
 
-from tests.pages.conftest import ADMIN, PAGE_TIMEOUT_MS, csp_violation, log_in
+from tests.pages.conftest import ADMIN, PAGE_TIMEOUT_MS, choose_profile, csp_violation, log_in
 
 
 def test_pages_load_with_nothing_refused_and_injected_script_is_refused(browser: Browser,
@@ -26,8 +26,7 @@ def test_pages_load_with_nothing_refused_and_injected_script_is_refused(browser:
         page.goto(server.url + "/profiles")  # plotly charts, drawn by static/js/wimucal.js
         expect(page.locator("[data-figure] .main-svg").first).to_be_visible()
         page.goto(server.url + "/runs/new")  # htmx re-renders the form as it is filled in
-        page.select_option("#profile", "quick")
-        expect(page.locator("#profile")).to_have_value("quick")
+        choose_profile(page, "quick")
         assert violations == [], violations
 
         with page.expect_console_message(lambda m: csp_violation(m) is not None):

@@ -6,7 +6,16 @@ from __future__ import annotations
 
 from playwright.sync_api import Page, expect
 
-from tests.pages.conftest import ADMIN, OPERATOR, QA, STATION, log_in, log_out, screenshot
+from tests.pages.conftest import (
+    ADMIN,
+    OPERATOR,
+    QA,
+    STATION,
+    choose_profile,
+    log_in,
+    log_out,
+    screenshot,
+)
 
 SERIAL = "WIMU-0042"
 # Markup a reviewer might paste; if any page ran it, window.__xss would be set.
@@ -35,8 +44,7 @@ def test_start_watch_review_approve_export(page: Page, server, station):
     page.press("#device_serial", "Enter")
     expect(page.locator("#serial-feedback")).to_contain_text("New unit")
     expect(page.locator("#profile")).to_be_focused()
-    page.select_option("#profile", "quick")
-    expect(page.locator("#profile")).to_have_value("quick")  # the form re-rendered by htmx
+    choose_profile(page, "quick")
     page.fill("#orientation", "+z")
     screenshot(page, "02-start-form")
     page.get_by_test_id("start").click()

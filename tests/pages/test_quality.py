@@ -11,7 +11,16 @@ from datetime import date, timedelta
 
 from playwright.sync_api import Page, expect
 
-from tests.pages.conftest import ADMIN, OPERATOR, QA, STATION, log_in, log_out, screenshot
+from tests.pages.conftest import (
+    ADMIN,
+    OPERATOR,
+    QA,
+    STATION,
+    choose_profile,
+    log_in,
+    log_out,
+    screenshot,
+)
 from tests.processes import system_tool, wait_until
 
 SERIAL = "WIMU-0314"
@@ -33,8 +42,7 @@ def _register_overdue_turntable(api) -> None:
 def _fill_start_form(page: Page) -> None:
     page.select_option("#station", STATION)
     page.fill("#device_serial", SERIAL)
-    page.select_option("#profile", "quick")
-    expect(page.locator("#profile")).to_have_value("quick")
+    choose_profile(page, "quick")
     page.fill("#orientation", "+z")
 
 

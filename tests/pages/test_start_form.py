@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from playwright.sync_api import Page, expect
 
-from tests.pages.conftest import OPERATOR, STATION, log_in, screenshot
+from app.contracts.profiles import get_profile
+from tests.pages.conftest import OPERATOR, STATION, choose_profile, log_in, screenshot, wait_until
 
 
 def test_errors_and_an_offline_station(page: Page, server):
@@ -15,7 +16,7 @@ def test_errors_and_an_offline_station(page: Page, server):
     page.select_option("#station", STATION)
     page.fill("#device_serial", "WIMU 7!")
     page.fill("#orientation", "+q")
-    page.select_option("#profile", "acctst")  # re-renders: radius now required
+    choose_profile(page, "acctst")  # radius now required
     expect(page.locator("label[for=radius_m]")).to_contain_text("required")
     page.get_by_test_id("start").click()
     expect(page.get_by_test_id("error-station")).to_contain_text("offline")
@@ -42,3 +43,21 @@ def test_a_busy_station_is_refused(page: Page, server, station):
     page.get_by_test_id("start").click()
     expect(page.get_by_test_id("error-station")).to_contain_text(f"busy with run {run['id']}")
     server.api().post(f"/api/v1/runs/{run['id']}/abort", json={})
+
+
+def test_what_is_typed_while_the_profile_reloads_is_kept(page: Page, server):
+    """The profile's answer swaps in its hint and the radius label, never the fields: the
+    answer is held back here until the operator has typed, as on a slow network."""
+    log_in(page, server, OPERATOR, next_path="/runs/new")
+    held = []
+    page.route("**/runs/new?*", held.append)
+    page.select_option("#profile", "acctst")
+    page.fill("#orientation", "-y,+x")
+    page.fill("#radius_m", "0.1")
+    wait_until(lambda: held or page.wait_for_timeout(20), timeout_s=20.0,
+               what="the profile request")
+    held[0].continue_()
+    expect(page.get_by_test_id("profile-hint")).to_have_text(get_profile("acctst").description)
+    expect(page.locator("label[for=radius_m]")).to_contain_text("required")
+    expect(page.locator("#orientation")).to_have_value("-y,+x")
+    expect(page.locator("#radius_m")).to_have_value("0.1")
