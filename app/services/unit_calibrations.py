@@ -83,19 +83,16 @@ def _calibrating_runs(session: Session, device: Device) -> list[Run]:
                           Run.kind.in_(CALIBRATING_KINDS)).order_by(Run.id)))
 
 
-def _satisfying(item: PlanItem, runs: list[Run]) -> tuple[int, ...]:
-    return tuple(r.id for r in runs if item.satisfies(
-        r.profile_snapshot["stimulus"], r.profile_name, r.orientation))
-
-
 def plan_state(session: Session, device: Device, at: datetime | None = None) -> PlanState:
     plan = _plan(device)
     runs = _calibrating_runs(session, device)
     current = in_force_or_none(session, device, at)
     approved = set(current.run_ids) if current is not None else set()
+    coverage = plan.coverage([(r.id, r.profile_snapshot["stimulus"], r.profile_name,
+                               r.orientation) for r in runs])
     items = []
     for item in plan.items:
-        ids = _satisfying(item, runs)
+        ids = coverage[item.key]
         state = ("approved" if approved & set(ids) else "captured") if ids else "missing"
         items.append(ItemState(item, state, ids))
     return PlanState(plan, tuple(items), current)

@@ -169,7 +169,8 @@ def test_the_start_form_proposes_the_next_mounting(client_as, stored_plan, plan_
     stored_plan(skip=0)                                 # the first static position, +z up
     operator = client_as("operator", "olly")
     feedback = operator.get("/runs/new/serial", params={"device_serial": SERIAL}).text
-    assert "+z up at rest (static position)" in feedback
+    # The later +z static run stands for the first; a second is still needed.
+    assert "+z up at rest again" in feedback
     form = operator.get("/runs/new", params={"device_serial": SERIAL}).text
     assert re.search(r'<option value="static"[^>]*selected', form), form
     assert re.search(r'name="orientation"[^>]*value="\+z,\+x"', form) or \

@@ -35,7 +35,7 @@ from tests.pages.conftest import (
 
 TIME_SCALE = 12.0
 RUN_TIMEOUT_S = 240.0
-# The plan is 15 runs, 862 s of table time (72 s at TIME_SCALE) plus each run's start, capture
+# The plan is 18 runs, 900 s of table time (75 s at TIME_SCALE) plus each run's start, capture
 # and analysis: on a loaded 2-core box that is minutes, beyond the suite's default 300 s.
 PLAN_TIMEOUT_S = 1200
 PLAN = PLANS["tyndall-imu-v3"]

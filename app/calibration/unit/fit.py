@@ -82,11 +82,10 @@ def _run_id(run: RunData) -> str:
 
 
 def plan_coverage(plan: CalibrationPlan, runs: Sequence[RunData]) -> dict[str, list[str]]:
-    """Per plan item, the ids of the runs that satisfy it."""
-    return {item.key: [_run_id(r) for r in runs
-                       if item.satisfies(str(r.header["stimulus"]), str(r.header.get("profile")),
-                                         str(r.header.get("orientation") or "+z"))]
-            for item in plan.items}
+    """Per plan item, the ids of the runs that satisfy it (runs in the order given)."""
+    return {key: list(ids) for key, ids in plan.coverage(
+        [(_run_id(r), str(r.header["stimulus"]), str(r.header.get("profile")),
+          str(r.header.get("orientation") or "+z")) for r in runs]).items()}
 
 
 def _limits(name: str, unit: str, records: Mapping[str, Sequence[ChannelCalibration]],

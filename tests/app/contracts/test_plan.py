@@ -9,9 +9,9 @@ from app.contracts.profiles import get_profile
 PLAN = PLANS["tyndall-imu-v3"]
 
 
-def test_the_plan_is_six_static_six_rate_and_three_centripetal_runs():
+def test_the_plan_is_nine_static_six_rate_and_three_centripetal_runs():
     runs = PLAN.runs()
-    assert [p for p, *_ in runs].count("static") == 6
+    assert [p for p, *_ in runs].count("static") == 9  # six positions, +x +y +z again
     assert [p for p, *_ in runs].count("unitrate") == 6
     assert [p for p, *_ in runs].count("acctst") == 3
     # One unitrate run satisfies both gyro ranges at its mounting.
@@ -43,3 +43,21 @@ def test_a_model_without_a_plan_is_named():
     with pytest.raises(ValueError, match="device model 'x' has no calibration plan; plans "
                                          "exist for: tyndall-imu-v3"):
         plan_for("x")
+
+
+def test_a_repeat_needs_a_second_distinct_run_at_its_mounting():
+    first = (1, "static", "static", "+z")
+    coverage = PLAN.coverage([first])
+    assert coverage["static:+z"] == (1,)
+    assert coverage["static:+z:again"] == ()  # the same run never counts twice
+    coverage = PLAN.coverage([first, (2, "rate", "unitrate", "+z"), (3, "static", "static", "+z")])
+    assert coverage["static:+z"] == (1, 3)
+    assert coverage["static:+z:again"] == (3,)
+    assert coverage["rate:+z:440"] == coverage["rate:+z:2000"] == (2,)
+
+
+def test_each_repeat_comes_after_its_axis_down_runs():
+    keys = [keys for *_, keys in PLAN.runs()]
+    for axis in "zxy":
+        again = keys.index((f"static:+{axis}:again",))
+        assert keys.index((f"rate:-{axis}:440", f"rate:-{axis}:2000")) == again - 1

@@ -35,8 +35,18 @@ def test_every_missing_item_is_listed(plan_sim, plan_records):
     runs = [r for r in plan_sim.runs if r.header["stimulus"] != "static"]
     with pytest.raises(IncompleteUnit) as raised:
         fit_unit(runs, plan_records)
-    assert len(raised.value.missing) == 6
+    assert len(raised.value.missing) == 9  # six positions, and +x +y +z again
     assert "+x up at rest (static position)" in str(raised.value)
+
+
+def test_a_position_seen_once_leaves_its_repeat_missing(plan_sim, plan_records):
+    """The second +z static run is a run of its own: the first never stands in for it."""
+    runs = list(plan_sim.runs)
+    again = [i for i, r in enumerate(runs) if r.header["stimulus"] == "static"
+             and r.header["orientation"].startswith("+z")][1]
+    with pytest.raises(IncompleteUnit) as raised:
+        fit_unit(runs[:again] + runs[again + 1:], plan_records)
+    assert [i.key for i in raised.value.missing] == ["static:+z:again"]
 
 
 @pytest.mark.parametrize(("field", "value", "what"), [
