@@ -160,6 +160,9 @@ class Step(Base):
     content_sha256: Mapped[str] = mapped_column(String(64))  # makes re-sends comparable
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     run: Mapped[Run] = relationship(back_populates="steps")
+    # Set when the step is stored, so the step and its samples are inserted together (a group
+    # of steps in one INSERT each); never loaded through here (services/runs.step_samples).
+    samples_row: Mapped[StepSamples] = relationship(cascade="all, delete-orphan", lazy="raise")
 
 
 class StepSamples(Base):

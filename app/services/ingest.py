@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session, joinedload, sessionmaker
 
 from app.contracts import header as headers
 from app.contracts.protocol import (
@@ -55,8 +55,8 @@ class StationRevoked(Exception):
 
 
 def _owned_run(session: Session, station_name: str, run_id: int) -> Run:
-    try:
-        run = runs.get_run(session, run_id)
+    try:  # one query for the run, its station and its device: every message reads all three
+        run = runs.get_run(session, run_id, joinedload(Run.station), joinedload(Run.device))
     except NotFound as exc:
         raise Refused("unknown_run", exc.message) from None
     owner = run.station
@@ -98,7 +98,7 @@ def _started(run: Run, what: str) -> None:
                                       "send run_started first (resend this after its ack)")
 
 
-def _check_step(run: Run, message: StepMessage) -> None:
+def _check_step(run: Run, message: StepMessage, t_s: np.ndarray) -> None:
     _started(run, f"step {message.index}")
     planned = len(run.profile_snapshot["steps"])
     if message.index >= planned:
@@ -119,7 +119,6 @@ def _check_step(run: Run, message: StepMessage) -> None:
     elif extra.samples is not None and extra.samples != samples.n_samples:
         problem = f"declares {extra.samples} samples in extra but carries {samples.n_samples}"
     else:
-        t_s = samples.arrays()[0]
         backwards = np.flatnonzero(np.diff(t_s) <= 0)
         if backwards.size:
             i = int(backwards[0])
@@ -130,8 +129,8 @@ def _check_step(run: Run, message: StepMessage) -> None:
 
 
 def _store_step(session: Session, run: Run, message: StepMessage) -> Step | None:
-    _check_step(run, message)
-    t_s, table_rate_dps, codes = message.samples.arrays()
+    t_s, table_rate_dps, codes = message.samples.arrays()  # decoded once per step
+    _check_step(run, message, t_s)
     try:
         return runs.store_step(session, run.id, index=message.index,
                                commanded_rate_dps=message.commanded_rate_dps, t_s=t_s,
@@ -167,6 +166,7 @@ def _store_in(session: Session, station_name: str, message: Reliable) -> Stored:
         step = _store_step(session, run, message)
         changed, summary = step is not None, step.summary if step is not None else None
     elif isinstance(message, RunFinished):
+        session.flush()  # the run's analysis reads its steps, a group's pending ones too
         if message.header is None:
             _started(run, "run_finished")
         else:  # a run_started that never came: this header becomes the run's
@@ -197,7 +197,10 @@ def store_group(session_factory: sessionmaker[Session],
     each is stored on its own (`store`), so one message's fault stays its own. Per item: what
     `store` returns, or the exception it raised."""
     try:
-        with session_factory() as session:
+        # No flush per message: the group's steps are inserted together at the commit. A step
+        # sent twice within one group is then caught by the (run, index) unique constraint,
+        # and the messages are stored one by one below, where the resend is seen as such.
+        with session_factory() as session, session.no_autoflush:
             results: list[Stored | Exception] = [
                 _store_in(session, station, message) for station, message in items]
             session.commit()

@@ -18,6 +18,7 @@ from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
+from sqlalchemy.orm.interfaces import ORMOption
 
 from app.contracts.orientation import Mount, OrientationError
 from app.contracts.rundir import Channel, RunData, StepData
@@ -75,8 +76,8 @@ def create_run(session: Session, *, station_name: str, device_serial: str, profi
     return run
 
 
-def get_run(session: Session, run_id: int) -> Run:
-    run = session.get(Run, run_id)
+def get_run(session: Session, run_id: int, *options: ORMOption) -> Run:
+    run = session.get(Run, run_id, options=options)
     if run is None:
         raise NotFound(f"no run with id {run_id}")
     return run
@@ -157,12 +158,10 @@ def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps:
                                              "the calibrations stored so far do not use it"})
     step = Step(run_id=run_id, index=index, commanded_rate_dps=float(commanded_rate_dps),
                 n_samples=len(data.t_s), summary=samples_codec.summarise(names or [], data),
-                extra=extra, content_sha256=digest)
-    session.add(step)
-    session.flush()
-    session.add(StepSamples(step_id=step.id, encoding=samples_codec.ENCODING,
-                            data=samples_codec.encode(data)))
-    session.flush()
+                extra=extra, content_sha256=digest,
+                samples_row=StepSamples(encoding=samples_codec.ENCODING,
+                                        data=samples_codec.encode(data)))
+    session.add(step)  # inserted at the next flush: a group of steps goes in together
     return step
 
 

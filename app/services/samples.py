@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import zipfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,9 +64,15 @@ def content_sha256(commanded_rate_dps: float, samples: Samples) -> str:
 
 
 def encode(samples: Samples) -> bytes:
+    """The .npz that np.savez_compressed writes, at deflate level 1: its default, level 6,
+    was a third of the server's time per stored step (bench/bench_ingest.py) for a few per
+    cent less size on sensor codes."""
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, t_s=samples.t_s, table_rate_dps=samples.table_rate_dps,
-                        codes=samples.codes)
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
+        for name, array in (("t_s", samples.t_s), ("table_rate_dps", samples.table_rate_dps),
+                            ("codes", samples.codes)):
+            with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
     return buffer.getvalue()
 
 
@@ -80,11 +87,14 @@ def summarise(channel_names: list[str], samples: Samples) -> dict:
     """Per channel: mean and standard deviation of the codes, and their extremes."""
     codes = samples.codes.astype(np.float64)
     per_channel = {}
-    for i, name in enumerate(channel_names[:codes.shape[1]] if codes.size else []):
-        column = codes[:, i]
-        per_channel[name] = {"mean_lsb": float(column.mean()),
-                             "std_lsb": float(column.std(ddof=1)) if len(column) > 1 else None,
-                             "min_lsb": int(column.min()), "max_lsb": int(column.max())}
+    if codes.size:  # every channel at once: a loop over columns was ~6 % of the ingest time
+        n = codes.shape[0]
+        mean = codes.mean(axis=0).tolist()
+        std = codes.std(axis=0, ddof=1).tolist() if n > 1 else [None] * codes.shape[1]
+        low, high = codes.min(axis=0).tolist(), codes.max(axis=0).tolist()
+        for i, name in enumerate(channel_names[:codes.shape[1]]):
+            per_channel[name] = {"mean_lsb": mean[i], "std_lsb": std[i],
+                                 "min_lsb": int(low[i]), "max_lsb": int(high[i])}
     rate = samples.table_rate_dps
     return {"duration_s": float(samples.t_s[-1] - samples.t_s[0]) if len(rate) else 0.0,
             "table_rate_mean_dps": float(rate.mean()) if len(rate) else None,

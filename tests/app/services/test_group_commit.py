@@ -7,11 +7,11 @@ import asyncio
 import pytest
 from sqlalchemy import func, select
 
-from app.contracts.protocol import RunStarted, Samples, StepMessage
+from app.contracts.protocol import RunFinished, RunStarted, Samples, StepMessage
 from app.models import Step
 from app.services import ingest, profiles, runs, stations
 from app.services.group_commit import StepCommitter
-from tests.fixtures.run_data import quick_header, quick_step
+from tests.fixtures.run_data import QUICK_RATES_DPS, quick_header, quick_step
 
 STATIONS = [f"lab-{i}" for i in range(6)]
 
@@ -59,6 +59,31 @@ def test_a_group_is_one_transaction_and_a_refused_step_refuses_only_itself(sessi
     assert "belongs to station" in str(results[1])
     assert [r.changed for r in results if isinstance(r, ingest.Stored)] == [True, True, False]
     assert _stored_steps(session_factory) == 2
+
+
+def test_a_step_sent_twice_in_one_group_is_stored_once(session_factory, started_runs):
+    """The group inserts its steps together at the commit, so the second copy is not seen
+    until the (run, index) constraint refuses the group; stored one by one, it is a resend."""
+    a, b = STATIONS[0], STATIONS[1]
+    items = [(a, _step(started_runs[a], 0)), (b, _step(started_runs[b], 0)),
+             (a, _step(started_runs[a], 0))]
+    results = ingest.store_group(session_factory, items)
+    assert [r.changed for r in results if isinstance(r, ingest.Stored)] == [True, True, False]
+    assert _stored_steps(session_factory) == 2
+
+
+def test_a_run_finished_in_the_group_of_its_last_steps_is_analysed_with_them(
+        session_factory, started_runs):
+    a = STATIONS[0]
+    items: list = [(a, _step(started_runs[a], i)) for i in range(len(QUICK_RATES_DPS))]
+    items.append((a, RunFinished(run_id=started_runs[a], outcome="completed",
+                                 steps_total=len(QUICK_RATES_DPS))))
+    results = ingest.store_group(session_factory, items)
+    assert all(isinstance(r, ingest.Stored) and r.changed for r in results), results
+    with session_factory() as session:
+        run = runs.get_run(session, started_runs[a])
+        assert run.status == "completed", run.reason  # not "incomplete": it saw every step
+        assert run.calibrations
 
 
 def test_concurrent_steps_share_commits_and_each_gets_its_own_result(session_factory,
