@@ -22,7 +22,7 @@ from pathlib import Path
 import uvicorn
 
 from app.main import create_app
-from app.serve_cli import GRACEFUL_SHUTDOWN_S
+from app.serve_cli import GRACEFUL_SHUTDOWN_S, WS_PER_MESSAGE_DEFLATE
 from app.services.demo_credentials import provision_demo_credentials
 from app.settings import Settings
 
@@ -92,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop_on_sigterm)
     try:
         uvicorn.run(app, host="127.0.0.1", port=args.port, log_level="warning",
-                    timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S)
+                    timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
+                    ws_per_message_deflate=WS_PER_MESSAGE_DEFLATE)
     finally:
         for child in children:
             _stop(child)

@@ -22,6 +22,10 @@ from app.settings import Settings
 # On SIGTERM, how long open connections may finish before they are closed: live pages hold
 # SSE streams for up to a minute (app/routes/live.py), and EventSource reconnects by itself.
 GRACEFUL_SHUTDOWN_S = 5
+# The agents' websocket carries ~40 kB steps on a lab network: inflating them on the event
+# loop was 9 % of the server's time under 16 streaming stations (py-spy, bench ingest) and
+# delays every page; the bandwidth it saves (tens of kB/s per station) no lab network lacks.
+WS_PER_MESSAGE_DEFLATE = False
 # flag -> Settings field; a flag given on the command line overrides the environment.
 OVERRIDES = {"host": "host", "port": "port", "database_url": "database_url",
              "data_dir": "data_dir", "tls_certfile": "tls_certfile",
@@ -80,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
           f"(API docs at /docs)", flush=True)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="info",
                 timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
+                ws_per_message_deflate=WS_PER_MESSAGE_DEFLATE,
                 ssl_certfile=settings.tls_certfile, ssl_keyfile=settings.tls_keyfile)
     if server_lock is not None:
         server_lock.close()  # held until now: another server may take the database
