@@ -65,8 +65,8 @@ def content_sha256(commanded_rate_dps: float, samples: Samples) -> str:
 
 def encode(samples: Samples) -> bytes:
     """The .npz that np.savez_compressed writes, at deflate level 1: its default, level 6,
-    was a third of the server's time per stored step (bench/bench_ingest.py) for a few per
-    cent less size on sensor codes."""
+    was a third of the server's time per stored step (bench/bench_ingest.py), for a file 16 %
+    smaller (simulated quick-profile steps: 118 kB at level 1 against 99 kB per 408 kB raw)."""
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED, compresslevel=1) as archive:
         for name, array in (("t_s", samples.t_s), ("table_rate_dps", samples.table_rate_dps),
