@@ -307,7 +307,11 @@ def test_acctst_sets_the_radius_before_it_starts(tmp_path):
 
 
 def test_azimuth_records_every_sample_in_one_segment_per_stop(tmp_path):
-    rig = Bench(time_scale=20.0)
+    # Each segment is cut mid-pause, so the cut may err by 1 s of table time (half the 2 s
+    # stop) before the angle moves. At x20 that was 50 ms of wall clock, which a loaded CI host
+    # once exceeded (251 degrees for 360: a cut inside the move); x10 (TIME_SCALE) gives
+    # 100 ms. Hardware runs at x1: a 1 s margin.
+    rig = Bench()
     try:
         result = rig.capture(tmp_path / "run", profile="azimuth").run()
         truth = rig.station.truth
