@@ -50,7 +50,7 @@ def _restore(args: argparse.Namespace) -> str:
     summary = restore_backup(settings, args.source, replace=args.replace)
     engine = make_engine(settings.database_url)
     try:
-        current, head, known = schema_revisions(engine, settings.database_url)
+        current, head, known = schema_revisions(engine)
     finally:
         engine.dispose()
     if not known:

@@ -8,6 +8,7 @@ code does not know. Downgrades are not offered: a migration may drop what cannot
 from __future__ import annotations
 
 import fcntl
+import functools
 import os
 from pathlib import Path
 from typing import IO
@@ -103,10 +104,17 @@ def upgrade_database(database_url: str) -> None:
     command.upgrade(alembic_config(database_url), "head")
 
 
-def schema_revisions(engine: Engine, database_url: str) -> tuple[str | None, str, bool]:
+@functools.cache
+def _migration_scripts() -> ScriptDirectory:
+    """migrations/ as Alembic reads it, once per process: reading it compiles every script
+    (~50 ms), and the scripts a running process has do not change under it."""
+    return ScriptDirectory.from_config(alembic_config(""))
+
+
+def schema_revisions(engine: Engine) -> tuple[str | None, str, bool]:
     """(the database's revision or None when empty, the code's head, whether the code knows
     the database's revision: False for a schema a newer wimucal wrote)."""
-    script = ScriptDirectory.from_config(alembic_config(database_url))
+    script = _migration_scripts()
     with engine.connect() as connection:
         current = MigrationContext.configure(connection).get_current_revision()
     try:
@@ -142,12 +150,12 @@ def prepare_database(engine: Engine, database_url: str, *, migrate: bool) -> Non
     """Bring the schema to head (migrate=True) or check it is there; raise DatabaseNotReady."""
     safe_url = engine.url.render_as_string(hide_password=True)
     try:
-        current, head, known = schema_revisions(engine, database_url)
+        current, head, known = schema_revisions(engine)
         if not known:
             raise _newer_schema(safe_url, current, head)
         if migrate and current != head:
             upgrade_database(database_url)
-            current, head, known = schema_revisions(engine, database_url)
+            current, head, known = schema_revisions(engine)
     except SQLAlchemyError as exc:
         raise DatabaseNotReady(f"cannot use the database {safe_url}: {exc.__class__.__name__}: "
                                f"{exc}. Check WIMUCAL_DATABASE_URL and that the server "

@@ -30,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
         settings = database_settings(args)
         engine = make_engine(settings.database_url)
         try:
-            before, head, _ = schema_revisions(engine, settings.database_url)
+            before, head, _ = schema_revisions(engine)
             prepare_database(engine, settings.database_url, migrate=True)
             safe_url = engine.url.render_as_string(hide_password=True)
         finally:

@@ -92,7 +92,7 @@ def create_app(settings: Settings | None = None, *, replicate: bool = False) -> 
     app.state.settings = settings
     app.state.engine = engine
     app.state.session_factory = session_factory
-    app.state.schema_head = schema_revisions(engine, settings.database_url)[1]
+    app.state.schema_head = schema_revisions(engine)[1]
     app.state.metrics = ServerMetrics()
     app.state.hub = StationHub(session_factory, metrics=app.state.metrics,
                                replicas_url=settings.database_url if replicate else "")

@@ -3,6 +3,7 @@ condition, stopping a child the way an operator would (SIGTERM, then SIGKILL), a
 system tool (failing under CI=true when it is missing)."""
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import signal
@@ -25,10 +26,26 @@ def system_tool(name: str) -> str:
     return found
 
 
+# Ports handed to servers that bind them later: each pytest-xdist worker draws from its own
+# block below Linux's ephemeral range (32768-60999), so no other worker, and no outgoing
+# connection, can take a port between this check and the server's bind.
+_PORT_BASE, _PORTS_PER_WORKER = 20_000, 1_000
+_next_port = itertools.count()
+
+
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A loopback port nobody listens on, from this test process's own block."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw")
+    first = _PORT_BASE + int(worker) * _PORTS_PER_WORKER
+    for _ in range(_PORTS_PER_WORKER):
+        port = first + next(_next_port) % _PORTS_PER_WORKER
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:  # someone's listening there (another service of this machine)
+                continue
+            return port
+    raise AssertionError(f"no free port in {first}..{first + _PORTS_PER_WORKER - 1}")
 
 
 def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.1):

@@ -11,8 +11,11 @@ MIN_PASSWORD_CHARS = 12
 # argon2 hashes any length, but a megabyte "password" is a request to burn CPU.
 MAX_PASSWORD_CHARS = 1024
 # Verified against when the username is unknown, so a miss takes as long as a wrong password
-# and the response time does not reveal which usernames exist.
-_DUMMY_HASH = _hasher.hash("no user has this password")
+# and the response time does not reveal which usernames exist. A literal with _hasher's
+# parameters (tests/app/test_auth.py checks they match), not one hashed at import: that cost
+# every process importing the server ~0.3 s of CPU.
+_DUMMY_HASH = ("$argon2id$v=19$m=65536,t=3,p=4$VnuHvV84V7GPbqBsSt7XSw"
+               "$Xjg8j8HEKU1FmwWlbq7HRpxpXhDSE1VFx1dZ/I9XBOE")
 
 
 def hash_password(password: str) -> str:

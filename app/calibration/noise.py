@@ -8,7 +8,6 @@ figure is an upper bound and `bias_instability_bounded_by_dwell` says so.
 """
 from __future__ import annotations
 
-import allantools
 import numpy as np
 
 from app.contracts.calibration import Noise
@@ -19,6 +18,9 @@ FLICKER_FLOOR = 0.664
 
 def allan_noise(rate: np.ndarray, sample_rate_hz: float, unit: str) -> Noise | None:
     """Noise figures of one channel's dwell already converted to input units (e.g. deg/s)."""
+    # Imported here: it imports scipy, ~2 s of CPU that a server need not spend at its start.
+    import allantools
+
     rate = np.asarray(rate, dtype=np.float64)
     if rate.size < 8:
         return None

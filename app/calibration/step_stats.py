@@ -58,7 +58,8 @@ def glitch_mask(codes: np.ndarray) -> np.ndarray:
         return np.zeros(0, dtype=bool)
     distance = np.abs(codes - _median(codes))
     scale = max(1.4826 * _median(distance), MIN_SCALE_LSB)
-    return distance > GLITCH_MADS * scale
+    mask: np.ndarray = distance > GLITCH_MADS * scale
+    return mask
 
 
 def rounding_error_lsb(std_lsb: float | np.ndarray) -> np.ndarray:

@@ -34,13 +34,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
-from scipy.stats import chi2 as chi2_distribution
 
 from app.contracts.calibration import Estimate
 
 from .unit.walk import LOG_Q_BOUNDS, LOG_Q_TOLERANCE, MIN_GAP_S, walk_gls
 
+# scipy is imported where it is used: it costs ~2 s of CPU to import, and a server
+# starts (and serves pages and ingest) without analysing anything.
 REFERENCE_TEMP_DEGC = 25.0
 TEMPCO_MIN_SPAN_DEGC = 0.2
 POOR_FIT_P = 1e-3
@@ -126,6 +126,8 @@ def _upper_q(t_s: np.ndarray, dur_s: np.ndarray, design: np.ndarray, y: np.ndarr
     def excess(log_q: float) -> float:
         at = _Posterior(t_s, dur_s, design, y, var, math.exp(log_q))
         return at.minus_two_log_l - found.minus_two_log_l - Q_INTERVAL_DELTA
+    from scipy.optimize import brentq
+
     low, high = math.log(found.q), LOG_Q_BOUNDS[1]
     if excess(high) <= 0:
         return math.exp(high)
@@ -179,6 +181,8 @@ def drift_line(t_s: np.ndarray, dur_s: np.ndarray, x: np.ndarray, y: np.ndarray,
     chi2, pc = line.chi2, curved.shape[1]
     dof = n - p - 1
     birge = math.sqrt(chi2 / dof) if dof > 0 else float("nan")
+    from scipy.stats import chi2 as chi2_distribution
+
     p_value = float(chi2_distribution.sf(chi2, dof)) if dof > 0 else 1.0
     scale2 = max(1.0, birge) ** 2 if dof > 0 else 1.0
     weights = np.full(n, 1.0 / n) if not dur_s.sum() > 0 else dur_s / dur_s.sum()

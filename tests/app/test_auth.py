@@ -5,6 +5,7 @@ import pytest
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
 
+from app.auth import passwords
 from app.auth.sessions import SESSION_COOKIE
 from app.main import create_app
 from app.services import tokens, users
@@ -79,6 +80,12 @@ def test_unknown_user_is_refused_like_a_wrong_password(client):
     response = client.post("/login", data={"username": "nobody", "password": PASSWORD})
     assert response.status_code == 401
     assert response.json() == {"detail": "wrong username or password"}
+
+
+def test_the_unknown_user_hash_has_the_hasher_parameters():
+    # else a miss would cost a different time from a wrong password, and tell usernames apart
+    assert not passwords.needs_rehash(passwords._DUMMY_HASH)
+    assert not passwords.verify_password(None, "no user has this password")
 
 
 def test_production_marks_the_cookie_secure_and_refuses_weak_secrets(database_url, tmp_path,

@@ -59,7 +59,7 @@ def test_a_backup_is_one_checked_file_plus_the_server_files(server_data, tmp_pat
     assert sorted(p.name for p in backup.iterdir()) == ["backup.json", "files", "wimucal.db"]
     manifest = read_manifest(backup)
     engine = make_engine(server_data.database_url)
-    _, head, _ = schema_revisions(engine, server_data.database_url)
+    _, head, _ = schema_revisions(engine)
     engine.dispose()
     assert manifest["schema_revision"] == summary.schema_revision == head
     assert manifest["tables"]["users"] == 2 and summary.files == 1
@@ -183,7 +183,7 @@ def test_a_schema_from_a_newer_wimucal_is_refused_never_downgraded(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and "a newer wimucal upgraded it" in done.stderr, done.stderr
     engine = make_engine(settings.database_url)
-    assert schema_revisions(engine, settings.database_url)[0] == "0099_future"
+    assert schema_revisions(engine)[0] == "0099_future"
     engine.dispose()
 
 

@@ -32,16 +32,16 @@ def test_downgrade_to_base_and_up_again(database_url, engine):
     prepare_database(engine, database_url, migrate=False)
 
 
-def test_server_refuses_an_unmigrated_database(database_url, tmp_path):
-    settings = Settings(database_url=database_url, data_dir=tmp_path, migrate_on_start=False)
+def test_server_refuses_an_unmigrated_database(empty_database_url, tmp_path):
+    settings = Settings(database_url=empty_database_url, data_dir=tmp_path, migrate_on_start=False)
     with pytest.raises(DatabaseNotReady, match="schema revision .empty.*needs"):
         create_app(settings)
 
 
-def test_server_migrates_on_start(database_url, tmp_path):
-    app = create_app(Settings(database_url=database_url, data_dir=tmp_path))
-    engine = make_engine(database_url)
-    prepare_database(engine, database_url, migrate=False)
+def test_server_migrates_on_start(empty_database_url, tmp_path):
+    app = create_app(Settings(database_url=empty_database_url, data_dir=tmp_path))
+    engine = make_engine(empty_database_url)
+    prepare_database(engine, empty_database_url, migrate=False)
     engine.dispose()
     app.state.engine.dispose()
 

@@ -3,7 +3,6 @@ an export token while a QA user logged in over HTTP reviews."""
 from __future__ import annotations
 
 import importlib.util
-import socket
 import subprocess
 import sys
 import time
@@ -22,6 +21,7 @@ from tests.fixtures.database import (
     _postgres_unavailable,
     add_user,
 )
+from tests.processes import free_port
 
 
 def _load_puller():
@@ -31,15 +31,9 @@ def _load_puller():
     return module
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
 def server(database_url, tmp_path):
-    port = _free_port()
+    port = free_port()
     process = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--database-url",
          database_url, "--data-dir", str(tmp_path / "data")],

@@ -7,9 +7,11 @@ Screenshots go to artifacts/screenshots/ for people to look at.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import secrets
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -19,7 +21,10 @@ import httpx
 import pytest
 from playwright.sync_api import Browser, ConsoleMessage, Page, expect, sync_playwright
 
+from app.auth import passwords
 from app.contracts.profiles import get_profile
+from app.db import make_engine, make_session_factory
+from app.models import User
 from tests.processes import free_port, stop_process, wait_until  # noqa: F401 (re-exported)
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
@@ -30,7 +35,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
                  "--disable-component-update", "--disable-sync"]
 STATION = "lab-1"
 ADMIN, ADMIN_PASSWORD = "lab-admin", "correct horse battery staple"
-# Every fixture server has one user per role (created with `wimucal user add`, as a lab would).
+# Every fixture server has one user per role (Server.add_users).
 OPERATOR, QA = "ann", "quinn"
 PASSWORDS = {ADMIN: ADMIN_PASSWORD, OPERATOR: "ann's long turntable passphrase",
              QA: "quinn reviews every calibration"}
@@ -64,11 +69,18 @@ class Server:
                 "WIMUCAL_STATION_TOKENS": json.dumps({STATION: self.token})}
 
     def add_users(self) -> None:
-        for username, role in ROLES.items():
-            subprocess.run([sys.executable, "-m", "app.cli", "user", "add", username, "--role",
-                            role, "--password-stdin"], cwd=PROJECT_ROOT, env=self.env(),
-                           input=PASSWORDS[username] + "\n", text=True, check=True,
-                           capture_output=True)
+        """One user per role, written to the (migrated) database before the server starts.
+        `wimucal user add` itself is tested in tests/app/test_users_cli.py; three of its
+        processes cost each browser test ~5 s of CPU."""
+        engine = make_engine(self.database_url)
+        try:
+            with make_session_factory(engine)() as session:
+                for username, role in ROLES.items():
+                    session.add(User(username=username, role=role, disabled=False,
+                                     failed_logins=0, password_hash=_password_hash(username)))
+                session.commit()
+        finally:
+            engine.dispose()
 
     def api(self) -> httpx.Client:
         """A logged-in REST client (session cookie + CSRF header), as a script would use."""
@@ -143,9 +155,16 @@ def page(browser: Browser) -> Page:
     assert not violations, f"the Content-Security-Policy refused: {violations}"
 
 
+@functools.cache
+def _password_hash(username: str) -> str:
+    return passwords.hash_password(PASSWORDS[username])
+
+
 @pytest.fixture
-def server(tmp_path) -> Server:
-    server = Server(tmp_path, f"sqlite:///{tmp_path / 'wimucal.db'}", secrets.token_urlsafe(32))
+def server(tmp_path, _migrated_sqlite) -> Server:
+    database = tmp_path / "wimucal.db"
+    shutil.copyfile(_migrated_sqlite, database)  # the schema at head (tests/fixtures/database.py)
+    server = Server(tmp_path, f"sqlite:///{database}", secrets.token_urlsafe(32))
     server.add_users()
     server.start()
     yield server

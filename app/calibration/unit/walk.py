@@ -26,8 +26,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_solve_banded, cholesky_banded
-from scipy.optimize import minimize_scalar
+
+# scipy is imported where it is used: it costs ~2 s of CPU to import, and a server
+# starts (and serves pages and ingest) without analysing anything.
 
 # The walk's search range, lsb per sqrt(second): from a bias that is constant for hours to one
 # that wanders by more than an lsb a second (a broken part, which the fit should still see).
@@ -69,6 +70,8 @@ def _terms(t_s: np.ndarray, y: np.ndarray, var: np.ndarray, dur_s: np.ndarray, x
     banded = np.zeros((2, t_s.size))
     banded[0, 1:] = -p
     banded[1] = diag
+    from scipy.linalg import cho_solve_banded, cholesky_banded
+
     chol = cholesky_banded(banded, lower=False)
     wx, wy = w[:, None] * x, w * y
     z = cho_solve_banded((chol, False), np.column_stack((wx, wy)))
@@ -99,6 +102,9 @@ def walk_gls(t_s: np.ndarray, y: np.ndarray, var: np.ndarray, dur_s: np.ndarray,
                          f"least {p + 2}")
     if np.any(np.diff(t_s) < 0):
         raise ValueError("steps must be in time order")
+    from scipy.linalg import cho_solve_banded
+    from scipy.optimize import minimize_scalar
+
     if q is None:
         found = minimize_scalar(
             lambda log_q: _terms(t_s, y, var, dur_s, x, math.exp(log_q)).minus_two_log_l,

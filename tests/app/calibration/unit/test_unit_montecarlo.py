@@ -1,7 +1,10 @@
-"""Monte Carlo of the unit model over 200 simulated units, every realistic effect on.
+"""Monte Carlo of the unit model over 60 simulated units, every realistic effect on.
 
-Units, truth and figures: tests/app/calibration/unit_montecarlo.py (the bench runs more units
-on other seeds: `python -m bench unit`). The thresholds are issue 11's "Done when".
+Units, truth and figures: tests/app/calibration/unit_montecarlo.py. The thresholds are issue
+11's "Done when". 60 units (~1.3 s each) keep the suite short; the bench checks the same
+figures on 200 units and other seeds (`python -m bench unit 200 50`). The coverage band
+0.93-0.97 is then about the 95 % binomial band of 60 units x 6 misalignments; the seeds are
+fixed, so the test gives the same answer every run.
 """
 from __future__ import annotations
 
@@ -9,14 +12,14 @@ import pytest
 
 from tests.app.calibration.unit_montecarlo import monte_carlo
 
-UNITS = 200
-# ~1 s of simulation and fit per unit on a quiet core; a loaded 2-core box takes minutes more
-# than the suite's default 300 s.
-TIMEOUT_S = 1500
+UNITS = 60
+# ~1.3 s of simulation and fit per unit on a quiet core; a loaded 2-core box takes minutes
+# more than the suite's default 300 s.
+TIMEOUT_S = 900
 
 
 @pytest.mark.timeout(TIMEOUT_S)
-def test_the_unit_model_meets_its_claims_on_200_units():
+def test_the_unit_model_meets_its_claims_on_60_units():
     figures = monte_carlo(range(UNITS))
     for sensor in ("gyro_440", "gyro_2000"):
         gyro = figures[sensor]
