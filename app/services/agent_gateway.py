@@ -41,7 +41,7 @@ from app.contracts.protocol import (
     refusal,
 )
 from app.services import ServiceError, ingest
-from app.services.group_commit import StepCommitter, lanes_for
+from app.services.group_commit import StepCommitter
 from app.services.live_feed import LiveFeed
 from app.services.metrics import ServerMetrics
 from app.services.station_commands import Connection, StationConnections, refuse
@@ -62,7 +62,7 @@ class AgentGateway:
         self.connections = connections
         self.feed = feed
         self.hello_timeout_s = hello_timeout_s
-        self.steps = StepCommitter(session_factory, lanes=lanes_for(session_factory))
+        self.steps = StepCommitter(session_factory)
 
     async def serve(self, websocket: WebSocket) -> None:
         await websocket.accept()

@@ -6,12 +6,6 @@ waits for its group's commit; one lane stores whatever is queued as one group
 (`ingest.store_group`) while the next group gathers behind it, so the group grows with the
 load and an idle server commits a lone step at once (no timer). The ack is still sent only
 after the commit that holds the step (app/services/agent_gateway.py).
-
-On PostgreSQL two lanes commit side by side (`lanes_for`): while one group waits on the
-database server, the next is checked and encoded in this process, so both cores work. SQLite
-has one writer at a time, so a second lane would only wait on the lock. A station has one
-message in flight (the gateway reads its next frame after the ack), so its steps stay in order
-whatever lane stores them.
 """
 from __future__ import annotations
 
@@ -24,34 +18,24 @@ from app.contracts.protocol import Reliable, StepMessage
 from app.services import ingest
 
 MAX_GROUP = 64  # steps per transaction: bounds one commit's time and memory
-POSTGRESQL_LANES = 2
-
-
-def lanes_for(session_factory: sessionmaker[Session]) -> int:
-    """Groups committed at once: two on PostgreSQL, one on SQLite (one writer at a time)."""
-    bind = session_factory.kw["bind"]
-    return POSTGRESQL_LANES if bind.dialect.name == "postgresql" else 1
 
 
 class StepCommitter:
-    def __init__(self, session_factory: sessionmaker[Session], max_group: int = MAX_GROUP,
-                 lanes: int = 1) -> None:
+    def __init__(self, session_factory: sessionmaker[Session], max_group: int = MAX_GROUP) -> None:
         self.session_factory = session_factory
         self.max_group = max_group
-        self.lanes = lanes
         self._queued: list[tuple[str, StepMessage, asyncio.Future[ingest.Stored]]] = []
         self._wake = asyncio.Event()
-        self._lanes: list[asyncio.Task[None]] = []
+        self._lane: asyncio.Task[None] | None = None
         self.groups = 0  # commits made, for the tests and the bench
 
     async def store(self, station: str, message: StepMessage) -> ingest.Stored:
         """Store the step with others and commit; raises what `ingest.store` would."""
         future: asyncio.Future[ingest.Stored] = asyncio.get_running_loop().create_future()
         self._queued.append((station, message, future))
-        self._lanes = [lane for lane in self._lanes if not lane.done()]
-        while len(self._lanes) < self.lanes:
-            self._lanes.append(asyncio.create_task(self._run()))
-        self._wake.set()  # wakes every idle lane; a busy one looks at the queue when it is done
+        if self._lane is None or self._lane.done():
+            self._lane = asyncio.create_task(self._run())
+        self._wake.set()
         return await asyncio.shield(future)  # a sender gone mid-commit leaves the group alone
 
     async def _run(self) -> None:

@@ -10,7 +10,7 @@ from sqlalchemy import func, select
 from app.contracts.protocol import RunFinished, RunStarted, Samples, StepMessage
 from app.models import Step
 from app.services import ingest, profiles, runs, stations
-from app.services.group_commit import StepCommitter, lanes_for
+from app.services.group_commit import StepCommitter
 from tests.fixtures.run_data import QUICK_RATES_DPS, quick_header, quick_step
 
 STATIONS = [f"lab-{i}" for i in range(6)]
@@ -86,15 +86,10 @@ def test_a_run_finished_in_the_group_of_its_last_steps_is_analysed_with_them(
         assert run.calibrations
 
 
-def test_postgresql_commits_two_groups_at_once_and_sqlite_one(database_url, session_factory):
-    assert lanes_for(session_factory) == (2 if database_url.startswith("postgresql") else 1)
-
-
-@pytest.mark.parametrize("lanes", [1, 2])
 def test_concurrent_steps_share_commits_and_each_gets_its_own_result(session_factory,
-                                                                     started_runs, lanes):
+                                                                     started_runs):
     async def all_stations() -> tuple[list[ingest.Stored], int]:
-        committer = StepCommitter(session_factory, lanes=lanes)
+        committer = StepCommitter(session_factory)
         stored = await asyncio.gather(*(committer.store(name, _step(started_runs[name], i))
                                         for i in range(3) for name in STATIONS))
         return stored, committer.groups
