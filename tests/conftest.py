@@ -17,6 +17,9 @@ LONGEST_FIRST = (
     "tests/app/calibration/unit/test_unit_montecarlo.py",
     "tests/e2e/test_faults.py",
     "tests/e2e/test_every_profile.py",
+    "tests/pages/test_quality.py",
+    "tests/pages/test_live_resilience.py",
+    "tests/pages/test_flow.py",
 )
 
 
