@@ -141,7 +141,7 @@ class SimBaseStation:
         return frames
 
     def _codes(self, t_s: np.ndarray) -> np.ndarray:
-        angle_deg, rate_dps, accel_dps2 = self.motion.states(t_s)
+        angle_deg, rate_dps, accel_dps2 = self.motion.sample(t_s)
         omega, force, field = kinematics(self.mount, self.radius_m, self.tilt_deg,
                                          angle_deg, rate_dps, accel_dps2)
         codes = self.model.sample(t_s, omega, force, field, self.truth.temperature_degC(t_s))

@@ -212,9 +212,6 @@ class Controller:
             raise MxError(ERROR_ILLEGAL_VARIABLE, f"{name} cannot be set")
 
     def motion_command(self, keyword: str, value: float, flag: int, t_s: float) -> None:
-        # A program running late (a starved thread) commands the table at its own time, but
-        # never before what the WIMU has already sampled: that past is not rewritten.
-        t_s = max(t_s, self.motion.observed_until_s)
         dpu = self._deg_per_unit
         if keyword == "SSTP":
             self.motion.stop(at_s=t_s)

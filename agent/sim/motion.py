@@ -13,7 +13,9 @@ command starts its ramp from the actual rate, so rate stays continuous across co
 
 Commands plan their segments ahead from "now"; `states()` evaluates any time, past or planned,
 from an immutable snapshot, so the WIMU simulator may sample from another thread while the
-controller commands. History older than `history_s` is dropped.
+controller commands. What the WIMU has sampled (`sample()`) is the past: a command given at
+an earlier time (a program running late on a starved thread) starts when the samples end, so
+the samples always integrate to where the table is. History older than `history_s` is dropped.
 """
 from __future__ import annotations
 
@@ -79,7 +81,7 @@ class TableMotion:
         self._lock = threading.Lock()
         self._segments: list[_Segment] = [(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
         self._snapshot = np.array(self._segments, dtype=float)
-        self.observed_until_s = 0.0  # the latest time anyone has read the motion at
+        self.sampled_until_s = 0.0  # the latest time the WIMU has sampled the motion at
 
     # -- commands -------------------------------------------------------------------------
 
@@ -148,13 +150,24 @@ class TableMotion:
 
     # -- queries --------------------------------------------------------------------------
 
+    def sample(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`states(t_s)` for the WIMU, whose samples are the past no command may rewrite."""
+        t = np.asarray(t_s, dtype=float)
+        with self._lock:
+            # One step under the commands' lock: a plan published between reading the
+            # snapshot and marking the times would start inside samples taken without it,
+            # and they would integrate short of the table's angle by that sliver of motion.
+            seg = self._snapshot
+            if t.size:
+                self.sampled_until_s = max(self.sampled_until_s, float(t.max()))
+        return self._evaluate(seg, t)
+
     def states(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(angle_deg, rate_dps, accel_dps2) at simulated times t_s (any shape)."""
-        seg = self._snapshot
-        t = np.asarray(t_s, dtype=float)
-        if t.size:
-            # What has been looked at (the WIMU's samples) is the past no command may rewrite.
-            self.observed_until_s = max(self.observed_until_s, float(t.max()))
+        return self._evaluate(self._snapshot, np.asarray(t_s, dtype=float))
+
+    def _evaluate(self, seg: np.ndarray,
+                  t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         idx = np.clip(np.searchsorted(seg[:, 0], t, side="right") - 1, 0, len(seg) - 1)
         t0, angle0, rate0, accel, transient, ripple = (seg[idx, k] for k in range(6))
         u = np.maximum(t - t0, 0.0)
@@ -225,7 +238,10 @@ class TableMotion:
     def _start_plan(self, at_s: float | None = None) -> tuple[float, float, float]:
         """Cut the plan at at_s (now if None); return (t_s, angle_deg, rate_dps) to continue
         from."""
-        now_s = self.clock.now_s() if at_s is None else at_s
+        # A program running late (a starved thread) commands the table at its own time, but
+        # never at or before a time the WIMU has already sampled.
+        now_s = max(self.clock.now_s() if at_s is None else at_s,
+                    math.nextafter(self.sampled_until_s, math.inf))
         state = self.state_at(now_s)
         self._segments = [s for s in self._segments if s[0] < now_s] or self._segments[:1]
         # Keep the segment covering now_s - history_s and everything after it.

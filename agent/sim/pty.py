@@ -23,25 +23,30 @@ class PtyDevice:
         os.set_blocking(self._master_fd, False)
         self.path = os.ttyname(self._slave_fd)
         self._lock = threading.Lock()
+        # Held from the closed check to the end of the read: a descriptor closed under a
+        # reader is a number the next pty made in this process takes, and the reader would
+        # take that device's bytes (a command half-read by a dead station's thread).
+        self._read_lock = threading.Lock()
         self.closed = False
 
     def read(self, max_bytes: int = 4096, timeout_s: float = 0.05) -> bytes:
         """Bytes the agent wrote, or b"" on time-out. Raises EOFError once unplugged."""
-        if self.closed:
-            raise EOFError("pty unplugged")
-        ready, _, _ = select.select([self._master_fd], [], [], timeout_s)
-        if not ready:
-            return b""
-        try:
-            return os.read(self._master_fd, max_bytes)
-        except BlockingIOError:
-            return b""
-        except OSError as exc:
-            # Linux answers EIO on the master once no client holds the slave open; the
-            # slave is kept open by us, so EIO here means we were closed underneath.
-            if exc.errno == errno.EIO:
-                raise EOFError("pty closed") from exc
-            raise
+        with self._read_lock:
+            if self.closed:
+                raise EOFError("pty unplugged")
+            ready, _, _ = select.select([self._master_fd], [], [], timeout_s)
+            if not ready:
+                return b""
+            try:
+                return os.read(self._master_fd, max_bytes)
+            except BlockingIOError:
+                return b""
+            except OSError as exc:
+                # Linux answers EIO on the master once no client holds the slave open; the
+                # slave is kept open by us, so EIO here means we were closed underneath.
+                if exc.errno == errno.EIO:
+                    raise EOFError("pty closed") from exc
+                raise
 
     def write(self, data: bytes, timeout_s: float = 1.0) -> int:
         """Write what the port takes; what it cannot take within timeout_s is dropped.
@@ -63,7 +68,8 @@ class PtyDevice:
             return 0
 
     def unplug(self) -> None:
-        with self._lock:
+        """Close both ends, once any read under way has returned (at most its timeout)."""
+        with self._lock, self._read_lock:
             if self.closed:
                 return
             self.closed = True

@@ -22,7 +22,6 @@ from app.contracts.rundir import read_run_dir
 # High enough that a run takes about a second, low enough that a loaded machine's scheduling
 # delays (a few ms of wall time) stay well inside the settle time in simulated seconds.
 TIME_SCALE = 10.0
-AZIMUTH_TIME_SCALE = 5.0
 SAMPLE_RATE_HZ = 200.0
 
 
@@ -310,10 +309,10 @@ def test_acctst_sets_the_radius_before_it_starts(tmp_path):
 def test_azimuth_records_every_sample_in_one_segment_per_stop(tmp_path):
     # Each segment is cut mid-pause, so the cut may err by 1 s of table time (half the 2 s
     # stop) before the angle moves. At x20 that was 50 ms of wall clock, which a loaded CI host
-    # once exceeded (251 degrees for 360: a cut inside the move); the Table II azimuth runs
-    # erred at x10 too (tests/app/calibration/test_table2_end_to_end.py), so this runs at x5,
-    # a 200 ms margin. Hardware runs at x1: a 1 s margin.
-    rig = Bench(time_scale=AZIMUTH_TIME_SCALE)
+    # once exceeded (251 degrees for 360); x10 (TIME_SCALE) gives 100 ms. Hardware runs at
+    # x1: a 1 s margin. (Angles off on a starved host were also the simulator's: a move could
+    # start inside samples already taken, see TableMotion.sample.)
+    rig = Bench()
     try:
         result = rig.capture(tmp_path / "run", profile="azimuth").run()
         truth = rig.station.truth

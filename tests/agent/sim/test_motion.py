@@ -169,3 +169,45 @@ def test_sampling_from_another_thread_while_commanding():
     done.set()
     sampler.join(timeout=10)
     assert not errors
+
+
+def test_a_late_command_starts_where_the_wimus_samples_end():
+    clock = SimClock(time_scale=1.0)
+    motion = TableMotion(clock)
+    sampled_s = clock.now_s() + 0.5
+    _, rate, _ = motion.sample(np.linspace(clock.now_s(), sampled_s, 50))
+    motion.command_rate(100.0, ramp=False, at_s=clock.now_s())  # given before those samples
+    assert motion.state_at(sampled_s).rate_dps == 0.0 and np.all(rate == 0.0)
+    assert motion.state_at(sampled_s + 0.01).rate_dps > 99.0
+
+
+def test_what_the_wimu_sampled_is_never_rewritten_by_commands_from_another_thread():
+    """The base station samples in chunks up to now while a late program commands moves a
+    little in the past: the samples must stay what the final plan says, so they integrate
+    to the table's angle (they once missed slivers of motion, degrees off in an azimuth run)."""
+    clock = SimClock(time_scale=20.0)
+    motion = TableMotion(clock)
+    times, angles = [], []
+    done = threading.Event()
+
+    def sample() -> None:
+        next_s = 0.0
+        while not done.is_set():
+            t = np.arange(next_s, clock.now_s(), 0.001)
+            if t.size:
+                angle, _, _ = motion.sample(t)
+                times.append(t)
+                angles.append(angle)
+                next_s = float(t[-1]) + 0.001
+
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    try:
+        for k in range(400):
+            motion.command_position(90.0 * (k % 2), 900.0, at_s=clock.now_s() - 0.05)
+    finally:
+        done.set()
+        sampler.join(timeout=10)
+    t = np.concatenate(times)
+    assert t[-1] - t[0] < motion.history_s  # the plan still covers every sample
+    np.testing.assert_array_equal(np.concatenate(angles), motion.states(t)[0])

@@ -33,13 +33,12 @@ TABLE_III_DATASHEET_DEG = [(89, 174, 7), (689, 1581, 1894), (154, 259, -196), (-
 # x10 on a loaded 2-core machine: the capture places the controller's events in WIMU time by
 # the controller's own reported times (agent/capture_timing.py), not by when its status lines
 # arrive, so scheduling delays no longer move a window (they once put the azimuth 0.4-18
-# degrees off and rate-run offsets 3 standard errors off at x10 under load). The azimuth run
-# still erred at x10 on a starved host: a stop's integrated angle 3-10 degrees off (one of two
-# full-suite runs under `-n 2`; this module failed 5 of 11 times at x10 beside three busy
-# loops, 0 of 7 at x5). Why a cut moves that far is not found; at x5 a host stall of a given
-# length costs half the table time.
-RATE_TIME_SCALE = 10.0
-AZIMUTH_TIME_SCALE = 5.0
+# degrees off and rate-run offsets 3 standard errors off at x10 under load). Stops integrated
+# 2-15 degrees off on a starved host were the simulator's, not the capture's: a move planned
+# between the WIMU thread reading the plan and marking its samples' times started inside
+# samples taken without it (agent/sim/motion.py, TableMotion.sample). Beside three busy loops
+# this module failed 3 of 8 times before that fix and 0 of 8 after.
+TIME_SCALE = 10.0
 SAMPLE_RATE_HZ = 200.0
 GLITCH_P = 0.002
 PARALLEL_UNITS = 2
@@ -70,8 +69,8 @@ def capture(station: SimulatedStation, profile: str, run_dir):
 def unit_runs_for(test: int, base) -> tuple:
     truth = table_ii_unit(test)
     runs = []
-    for profile, time_scale in (("quick", RATE_TIME_SCALE), ("azimuth", AZIMUTH_TIME_SCALE)):
-        with SimulatedStation(truth, time_scale=time_scale, sample_rate_hz=SAMPLE_RATE_HZ,
+    for profile in ("quick", "azimuth"):
+        with SimulatedStation(truth, time_scale=TIME_SCALE, sample_rate_hz=SAMPLE_RATE_HZ,
                               noise_seed=test) as station:
             station.base_station.set_faults(glitch_p=GLITCH_P)
             runs.append(capture(station, profile, base / f"test{test}-{profile}"))
