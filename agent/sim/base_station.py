@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -76,6 +77,10 @@ class SimBaseStation:
         # link); other_unit_id = a second WIMU, at rest beside the table, also heard.
         self.silent = False
         self.other_unit_id: int | None = None
+        # The controller's program, run up to a time before the WIMU samples it (wired by
+        # agent.sim.station): a program whose own thread runs late still moves the table at
+        # the program's time, inside these samples, as the controller's timer does.
+        self.before_sampling: Callable[[float], None] | None = None
         self.fault_counts = dict.fromkeys(
             ("sent", "dropped", "corrupted", "out_of_range", "glitched", "silenced",
              "other_unit", "overflow_bytes"), 0)
@@ -125,7 +130,10 @@ class SimBaseStation:
 
     def _emit_due(self) -> bytes:
         """Generate, fault and frame every sample due on the clock; the bytes to write."""
-        last_due = math.floor(self.clock.now_s() * self.sample_rate_hz)
+        now_s = self.clock.now_s()
+        if self.before_sampling is not None:
+            self.before_sampling(now_s)
+        last_due = math.floor(now_s * self.sample_rate_hz)
         first = self._next_index
         if first is None or last_due < first:
             return b""

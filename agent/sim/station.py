@@ -68,6 +68,7 @@ class SimulatedStation:
             self._base_station_pty, self.clock, self.motion, truth, Mount.parse(orientation),
             radius_m=radius_m, tilt_deg=tilt_deg, sample_rate_hz=sample_rate_hz,
             seed=noise_seed)
+        self.base_station.before_sampling = self.turntable.run_program_until
         self.turntable_path = self._turntable_pty.path
         self.base_station_path = self._base_station_pty.path
         self.control_path: Path | None = None

@@ -119,6 +119,15 @@ class SimTurntable:
     def estop_pressed(self) -> bool:
         return self.controller.estop_pressed
 
+    def run_program_until(self, t_s: float) -> None:
+        """Run the stored program up to t_s, from any thread. The WIMU's thread calls it
+        before it samples up to t_s, so each move the program gives by then is in the samples
+        at the program's own time however late this port's thread is woken (a real
+        controller's timer never waits for the host)."""
+        with self._lock:
+            self.controller.poll(t_s)
+            self._flush()
+
     # -- the port -------------------------------------------------------------------------
 
     def _serve(self) -> None:

@@ -1,6 +1,8 @@
 """SimulatedStation: both devices on real ptys, fault hooks and the control socket."""
 from __future__ import annotations
 
+import time
+
 import pytest
 import serial
 
@@ -9,6 +11,7 @@ from agent.devices.interfaces import DeviceUnplugged
 from agent.devices.microlynx import MicroLynx
 from agent.sim.station import SimulatedStation, send_control
 from agent.sim.wimu import UnitTruth
+from tests.processes import wait_until
 
 
 @pytest.fixture
@@ -80,14 +83,50 @@ def test_control_socket_serves_another_process(station, tmp_path):
     assert send_control(path, "status")["unplugged"]["base_station"] is True
 
 
-def test_unplugged_turntable_fails_the_driver(station):
+def _read_for(reader: TinyOsBaseStation, wall_s: float) -> list[int]:
+    sequences: list[int] = []
+    deadline_s = time.monotonic() + wall_s
+    while time.monotonic() < deadline_s:
+        sequences += [s.sequence for s in reader.read_samples(0.02)]
+    return sequences
+
+
+def test_the_wimus_thread_runs_the_program_so_a_starved_port_thread_never_delays_a_move():
+    """The port's thread is never started here (a starved one, at the limit): the WIMU's
+    thread runs the program up to each chunk it samples, so the move comes at the program's
+    own time, where its clock says it is, as on the controller; once a move waited for the
+    port's thread, and a step's window took in the table at rest before its ramp."""
+    station = SimulatedStation(UnitTruth.from_seed(4), time_scale=10.0)
+    station.base_station.start()
+    try:
+        with station.turntable._lock:
+            for line in ("PGM 100", "LBL TMOVE", "DELAY 500", "SLEW 10", "END", "PGM",
+                         "EXEC TMOVE"):
+                station.turntable.controller.execute(line)
+            program = station.turntable.controller.program
+            assert program is not None
+            move_s = program.t_s + 0.5
+        wait_until(lambda: program.finished, 10.0, "the WIMU's thread to run the program")
+        assert station.motion.profile_rate_dps(move_s - 1e-6) == 0.0
+        assert station.motion.is_accelerating(move_s + 1e-6)
+    finally:
+        station.stop()
+
+
+def test_unplugged_turntable_fails_the_driver_and_the_wimu_streams_on(station):
     turntable = MicroLynx(station.turntable_path, answer_timeout_s=1.0)
-    turntable.open()
-    station.unplug_turntable()
-    with pytest.raises(DeviceUnplugged):
-        for _ in range(50):
-            turntable.read_status(0.05)
-    turntable.close()
+    reader = TinyOsBaseStation(station.base_station_path)
+    try:
+        turntable.open()
+        station.unplug_turntable()
+        with pytest.raises(DeviceUnplugged):
+            for _ in range(50):
+                turntable.read_status(0.05)
+        _read_for(reader, 0.1)
+        assert len(_read_for(reader, 0.3)) > 0.3 * 10.0 * station.base_station.sample_rate_hz / 2
+    finally:
+        turntable.close()
+        reader.close()
 
 
 def test_stop_closes_the_ports_and_the_socket(tmp_path):
