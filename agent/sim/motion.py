@@ -13,9 +13,11 @@ command starts its ramp from the actual rate, so rate stays continuous across co
 
 Commands plan their segments ahead from "now"; `states()` evaluates any time, past or planned,
 from an immutable snapshot, so the WIMU simulator may sample from another thread while the
-controller commands. What the WIMU has sampled (`sample()`) is the past: a command given at
-an earlier time (a program running late on a starved thread) starts when the samples end, so
-the samples always integrate to where the table is. History older than `history_s` is dropped.
+controller commands. What the WIMU has sampled (`sample()`) is the past: a command for an
+earlier time starts when the samples end, so the samples always integrate to where the table
+is. (The WIMU's thread runs the controller's program up to each chunk first, see
+agent.sim.turntable, so a program's own moves are never that late.) History older than
+`history_s` is dropped.
 """
 from __future__ import annotations
 
@@ -238,8 +240,7 @@ class TableMotion:
     def _start_plan(self, at_s: float | None = None) -> tuple[float, float, float]:
         """Cut the plan at at_s (now if None); return (t_s, angle_deg, rate_dps) to continue
         from."""
-        # A program running late (a starved thread) commands the table at its own time, but
-        # never at or before a time the WIMU has already sampled.
+        # At the time asked for, but never at or before a time the WIMU has already sampled.
         now_s = max(self.clock.now_s() if at_s is None else at_s,
                     math.nextafter(self.sampled_until_s, math.inf))
         state = self.state_at(now_s)
