@@ -7,7 +7,8 @@ import threading
 from agent.sim.pty import PtyDevice
 
 # Each round unplugs a pty under a busy reader and makes a new one, which most often takes the
-# freed descriptor numbers. Before the read lock, about one round in N stole the new pty's bytes.
+# freed descriptor numbers. Before the read lock, 3 of 3 runs of this many rounds had a round
+# whose old reader stole the new pty's bytes.
 ROUNDS = 300
 MESSAGE = b"LIST WIMULIB\r"
 
