@@ -188,12 +188,13 @@ class Capture:
         started_wall_s = time.monotonic()
         self._discard_stale_samples()
         counts = self.base_station.counts
+        clock = DeviceClock(self.sample_rate_hz)
         self._run = run = _RunState(
             writer=RunDirWriter(self.run_dir, self._header()),
             counts_at_start=PacketCounts(counts.accepted, dict(counts.rejected)),
-            clock=DeviceClock(self.sample_rate_hz),
+            clock=clock,
             steps=StepTracker(self.profile.stimulus == "azimuth", self.request.settle_s,
-                              ProgramClock()),
+                              ProgramClock(clock)),
             started_wall_s=started_wall_s)
         pumps = [_Pump("base station", self.base_station.read_samples, run.events),
                  _Pump("turntable", self.turntable.read_status, run.events)]
@@ -293,9 +294,8 @@ class Capture:
         if isinstance(item, DeviceError):
             raise RunEnded("error", f"{source}: {item}")
         if source == "turntable":
-            device_now_s = self._run.clock.now_s(wall_s) if self._run.clock.running else None
             return self._on_table_status(
-                item, self._run.program_clock.date(item.program_time_s, device_now_s))
+                item, self._run.program_clock.date(item.program_time_s, wall_s))
         self._on_samples(wall_s, item)
         return False
 

@@ -9,7 +9,7 @@ decided in WIMU time from the controller's *reported* times, never from when a l
 to arrive:
 
 - `DeviceClock` turns sequence numbers into WIMU seconds and estimates WIMU "now" at a wall
-  time from the freshest bursts (each burst is a lower bound: it was taken before it came).
+  time from the best of the last seconds' bursts (each burst is a lower bound: it
 - `ProgramClock` maps the controller's program time onto WIMU time by one offset. Each line
   gives `WIMU now at arrival - its program time`, which is the true offset plus that line's
   delay (less any lag of the "now" estimate); a low quantile over recent lines is the
@@ -27,18 +27,18 @@ import numpy as np
 from app.contracts.channels import CHANNELS
 
 _SEQUENCE_MODULO = 65536
-# Bursts the device clock remembers (about a second of the simulator's chunks): the oldest
-# and newest give the clock's rate against the wall clock.
-_RECENT_BURSTS = 64
+# Bursts the device clock remembers: the wall time they span, and a cap on their number.
+# The clock's rate comes from the least delayed bursts of the span's two halves, so a longer
+# span measures it better (a burst's delay over the span's length); "now" is the best of the
+# span's bursts advanced at that rate, so it survives a stretch in which every burst came late.
+_HISTORY_WALL_S = 10.0
+_HISTORY_BURSTS = 2048
 # Shorter wall spans (or fewer bursts) measure burst jitter, or the backlog that came right
 # after the port was flushed, rather than the clock's rate: no "now" is dated from them.
-_MIN_RATE_SPAN_WALL_S = 0.2
+_MIN_RATE_SPAN_WALL_S = 1.0
 _MIN_RATE_BURSTS = 8
 # Passes of the rate estimate's search for the least delayed bursts; the second rarely moves.
 _RATE_REFINEMENTS = 2
-# "Now" is extrapolated only from bursts this recent: an error in the rate grows with the
-# span it is extrapolated over, and the freshest bursts are the tightest bounds anyway.
-_MAX_EXTRAPOLATION_WALL_S = 0.1
 # Status lines whose offsets the program clock takes a low quantile of (10 s of a 0.1 s
 # status period): enough that many came promptly, recent enough to follow a slow drift.
 _RECENT_STATUS_LINES = 100
@@ -57,7 +57,10 @@ class DeviceClock:
     "duplicate" (the same counter again), "reordered" (up to a second behind the newest, so
     it came late), "replayed" (further behind, or further ahead than the WIMU can have
     counted since the last packet: an old packet sent again after the counter wrapped). So
-    one bad packet can never move the clock for the rest of the run.
+    one bad packet can never move the clock for the rest of the run. A jump further ahead
+    is believed once the next packet follows on from it: a replay is one old packet, but a
+    host starved for longer than the allowance then reads the stream on from there, and
+    refusing that would refuse the rest of the run.
     """
 
     def __init__(self, sample_rate_hz: float) -> None:
@@ -66,10 +69,12 @@ class DeviceClock:
         self.latest_s = 0.0
         self.dropped: dict[str, int] = {}
         self._last_raw = 0
+        self._refused_ahead: int | None = None  # the last packet refused as too far ahead
         self._unwrapped = 0
         self._last_wall_s = 0.0
         self._recent: collections.deque[tuple[float, float]] = collections.deque(
-            maxlen=_RECENT_BURSTS)
+            maxlen=_HISTORY_BURSTS)
+        self._fit: tuple[float, float] | None = None  # (rate, best intercept) of _recent
 
     def seconds(self, sequences: np.ndarray, wall_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(seconds since the run's first sample, kept) for one burst of sequences arrived
@@ -85,7 +90,7 @@ class DeviceClock:
                 continue
             else:
                 self._unwrapped += (raw - self._last_raw) % _SEQUENCE_MODULO
-                self._last_raw = raw
+                self._last_raw, self._refused_ahead = raw, None
             kept[index] = True
             t_s.append(self._unwrapped)
         times_s = np.array(t_s, dtype=float) / self.sample_rate_hz
@@ -93,6 +98,9 @@ class DeviceClock:
             self.latest_s = float(times_s[-1])
             self._last_wall_s = wall_s
             self._recent.append((wall_s, self.latest_s))
+            while self._recent[0][0] < wall_s - _HISTORY_WALL_S:
+                self._recent.popleft()
+            self._fit = None
         return times_s, kept
 
     def _refusal(self, raw: int, max_gap: int) -> str | None:
@@ -102,7 +110,12 @@ class DeviceClock:
         if gap >= _SEQUENCE_MODULO // 2:  # behind the newest
             behind = _SEQUENCE_MODULO - gap
             return "reordered" if behind <= self.sample_rate_hz else "replayed"
-        return "replayed" if gap > max_gap else None
+        follows_refused = (self._refused_ahead is not None
+                           and raw == (self._refused_ahead + 1) % _SEQUENCE_MODULO)
+        if gap > max_gap and not follows_refused:
+            self._refused_ahead = raw
+            return "replayed"
+        return None
 
     def _max_forward_gap(self, wall_s: float) -> int:
         """How far the counter can have moved since the last kept packet: the time since,
@@ -110,7 +123,7 @@ class DeviceClock:
         is known."""
         if not self.running:
             return _SEQUENCE_MODULO // 2 - 1
-        elapsed_s = self._rate() * max(wall_s - self._last_wall_s, 0.0)
+        elapsed_s = self.line()[0] * max(wall_s - self._last_wall_s, 0.0)
         allowed_s = _GAP_RATE_MARGIN * elapsed_s + _GAP_SLACK_S
         return min(int(allowed_s * self.sample_rate_hz), _SEQUENCE_MODULO // 2 - 1)
 
@@ -121,20 +134,28 @@ class DeviceClock:
             self._recent[-1][0] - self._recent[0][0] >= _MIN_RATE_SPAN_WALL_S)
 
     def now_s(self, wall_s: float) -> float:
-        """WIMU time at wall_s: the recent bursts advanced at the clock's rate; the latest.
+        """WIMU time at wall_s: the best of the recent bursts advanced at the clock's rate.
 
         A burst can only arrive after its samples were taken, so each one advanced to wall_s
-        is a lower bound on the WIMU's time then; the largest is the best.
+        is a lower bound on the WIMU's time then; the largest is the best. On a starved host
+        the newest bursts may all be a backlog read late; an older prompt one still holds.
         """
         if not self.running:
             return self.latest_s
-        rate = self._rate()
-        last_wall_s = self._recent[-1][0]
-        return max(device_s + rate * (wall_s - burst_wall_s)
-                   for burst_wall_s, device_s in self._recent
-                   if burst_wall_s >= last_wall_s - _MAX_EXTRAPOLATION_WALL_S)
+        rate, intercept_s = self.line()
+        return intercept_s + rate * wall_s
 
-    def _rate(self) -> float:
+    def line(self) -> tuple[float, float]:
+        """(rate, intercept): WIMU time <= intercept + rate * wall for the recent bursts,
+        touching the best of them."""
+        if self._fit is None:
+            bursts = np.array(self._recent)
+            rate = self._rate(bursts[:, 0], bursts[:, 1])
+            self._fit = rate, float(np.max(bursts[:, 1] - rate * bursts[:, 0]))
+        return self._fit
+
+    @staticmethod
+    def _rate(wall_s: np.ndarray, device_s: np.ndarray) -> float:
         """WIMU seconds per wall second, between the least delayed burst of each half.
 
         The first and last bursts would do on a quiet host, but one late burst (a backlog
@@ -142,56 +163,67 @@ class DeviceClock:
         that slope. Against a line of the right slope, a late burst lies low: the least
         delayed burst of each half is the highest one, found again with the better slope.
         """
-        bursts = list(self._recent)
-        older, newer = bursts[:len(bursts) // 2], bursts[len(bursts) // 2:]
-        (w0, d0), (w1, d1) = older[0], newer[-1]
-        rate = (d1 - d0) / (w1 - w0)
+        half = len(wall_s) // 2
+        i0, i1 = 0, len(wall_s) - 1
+        rate = (device_s[i1] - device_s[i0]) / (wall_s[i1] - wall_s[i0])
         for _ in range(_RATE_REFINEMENTS):
-            (w0, d0) = max(older, key=lambda burst: burst[1] - rate * burst[0])
-            (w1, d1) = max(newer, key=lambda burst: burst[1] - rate * burst[0])
-            if w1 - w0 < _MIN_RATE_SPAN_WALL_S / 4:
+            lifted = device_s - rate * wall_s
+            i0, i1 = int(np.argmax(lifted[:half])), half + int(np.argmax(lifted[half:]))
+            if wall_s[i1] - wall_s[i0] < _MIN_RATE_SPAN_WALL_S / 4:
                 break  # too close to measure a slope: keep the last one
-            rate = (d1 - d0) / (w1 - w0)
-        return rate
+            rate = (device_s[i1] - device_s[i0]) / (wall_s[i1] - wall_s[i0])
+        return float(rate)
 
 
 class ProgramClock:
     """The controller's program time (seconds since EXEC) mapped onto WIMU time.
 
-    A controller that reports no time is followed by arrival: its lines are dated by the
-    WIMU's "now" when they came, and the offset stays 0.
+    Each status line keeps its program time and its arrival (wall) time, and is dated only
+    when asked, by the device clock's line as it stands then: a line that came while the
+    WIMU's bursts were a late backlog is dated by the prompt bursts around it, before and
+    after, once they are known. A controller that reports no time is followed by arrival:
+    its lines are dated by the WIMU's "now" when they came, and the offset stays 0.
     """
 
-    def __init__(self) -> None:
-        self._offsets_s: collections.deque[float] = collections.deque(
+    def __init__(self, device: DeviceClock) -> None:
+        self._device = device
+        self._lines: collections.deque[tuple[float, float]] = collections.deque(
             maxlen=_RECENT_STATUS_LINES)
         self._by_arrival = False
+        self._dated: tuple[int, tuple[float, float], float] | None = None  # (lines, line, offset)
+        self._added = 0
 
     @property
     def ready(self) -> bool:
         """True once program times can be mapped onto WIMU time."""
-        return self._by_arrival or bool(self._offsets_s)
+        return self._by_arrival or (bool(self._lines) and self._device.running)
 
-    def date(self, program_time_s: float | None, device_now_s: float | None) -> float:
-        """The program time of a line that arrived at WIMU time device_now_s (None: unknown)."""
+    def date(self, program_time_s: float | None, wall_s: float) -> float:
+        """The program time of a line that arrived at wall_s (None: the line has none)."""
         if program_time_s is None:
             self._by_arrival = True
-            return device_now_s if device_now_s is not None else 0.0
-        if device_now_s is not None:
-            self._offsets_s.append(device_now_s - program_time_s)
+            return self._device.now_s(wall_s)
+        self._lines.append((wall_s, program_time_s))
+        self._added += 1
         return program_time_s
 
     @property
     def offset_s(self) -> float:
-        """WIMU time minus program time: a low quantile of the recent lines' offsets.
+        """WIMU time minus program time: a low quantile of the recent lines' offsets, each
+        line's being the WIMU's time at its arrival less its program time.
 
-        Most lines come promptly and a few late (those lie above); on a starved host a few
-        are also dated by a WIMU "now" that lagged (those lie below). The least would trust
-        the worst of those; the low quantile sits at the prompt lines' edge.
+        Most lines come promptly and a few late (those lie above); the low quantile sits at
+        the prompt lines' edge, and is not thrown by a lone line stamped early.
         """
-        if not self._offsets_s:
+        if not self._lines or not self._device.running:
             return 0.0
-        return float(np.quantile(self._offsets_s, _OFFSET_QUANTILE))
+        line = self._device.line()
+        if self._dated is None or self._dated[:2] != (self._added, line):
+            rate, intercept_s = line
+            lines = np.array(self._lines)
+            self._dated = self._added, line, intercept_s + float(
+                np.quantile(rate * lines[:, 0] - lines[:, 1], _OFFSET_QUANTILE))
+        return self._dated[2]
 
     def device_s(self, program_time_s: float) -> float:
         """WIMU time of a program time."""

@@ -64,12 +64,62 @@ def test_an_old_packet_ahead_after_the_wrap_is_a_replay():
     assert kept.all() and t_s[0] == 1600 / RATE_HZ
 
 
+def test_a_jump_further_than_allowed_is_believed_once_the_stream_goes_on_from_it():
+    """A reader starved for longer than the allowance: the next packets follow on from the
+    first one refused, so the jump is real; refusing them would refuse the rest of the run."""
+    clock = DeviceClock(RATE_HZ)
+    feed(clock, steady(0, 1000))  # to 5 s
+    t_s, kept = clock.seconds(np.array([3000, 3001, 3002]), 5.01)
+    assert list(kept) == [False, True, True] and clock.dropped == {"replayed": 1}
+    np.testing.assert_allclose(t_s, [3001 / RATE_HZ, 3002 / RATE_HZ])
+
+
+def _stream_and_lines(device: DeviceClock, program: ProgramClock, until_wall_s: float,
+                      burst_delay_s, line_delay_s, offset_s: float = 2.0,
+                      from_wall_s: float = 0.0) -> None:
+    """The WIMU's bursts of 10 samples (WIMU time = wall time at its taking) and a status line
+    every 0.1 s of program time (= WIMU time - offset_s), each arriving after its given delay
+    (functions of the time it was taken), fed to the clocks in order of arrival."""
+    events = [(t + 0.05 + burst_delay_s(t), "burst", t)
+              for t in np.arange(from_wall_s, until_wall_s, 0.05)]
+    events += [(t + line_delay_s(t), "line", t)
+               for t in np.arange(from_wall_s + 0.05, until_wall_s, 0.1)]
+    for arrival_s, kind, taken_s in sorted(events):
+        if kind == "burst":
+            first = round(taken_s * RATE_HZ)
+            device.seconds(np.arange(first, first + 10) % MODULO, arrival_s)
+        else:
+            program.date(taken_s - offset_s, arrival_s)
+
+
 def test_program_clock_takes_the_prompt_lines_offset():
-    clock = ProgramClock()
-    for k in range(50):
-        late_s = 0.3 if k % 7 == 0 else 0.0
-        clock.date(k * 0.1, 2.0 + k * 0.1 + late_s)
-    assert abs(clock.device_s(1.0) - 3.0) < 1e-9  # the late lines lie above
+    device = DeviceClock(RATE_HZ)
+    program = ProgramClock(device)
+    _stream_and_lines(device, program, 5.0, lambda t: 0.0,
+                      lambda t: 0.3 if round(t * 10) % 7 == 0 else 0.0)
+    # The late lines lie above; the bursts' newest sample is one period old when it comes.
+    assert abs(program.device_s(1.0) - 3.0) < 2 / RATE_HZ
+
+
+def test_a_backlog_of_late_bursts_does_not_drag_the_program_clock():
+    """A starved reader: for 3 s every burst is read half a second late, the status lines on
+    time. Dated by the late bursts alone, "now" would lag and the lines' offsets fall by the
+    backlog's age (stop angles came out 100+ degrees off that way at x10)."""
+    device = DeviceClock(RATE_HZ)
+    program = ProgramClock(device)
+    _stream_and_lines(device, program, 8.0, lambda t: 0.5 if 4.0 <= t < 7.0 else 0.0,
+                      lambda t: 0.0)
+    assert abs(program.device_s(1.0) - 3.0) < 2 / RATE_HZ
+
+
+def test_lines_are_dated_again_once_the_clock_knows_more():
+    """Lines that came before the WIMU's rate was known are dated by what is known later."""
+    device = DeviceClock(RATE_HZ)
+    program = ProgramClock(device)
+    _stream_and_lines(device, program, 0.15, lambda t: 0.0, lambda t: 0.0)
+    assert not program.ready  # too little of the WIMU's stream to tell its rate
+    _stream_and_lines(device, program, 3.0, lambda t: 0.0, lambda t: 0.0, from_wall_s=0.15)
+    assert program.ready and abs(program.device_s(0.0) - 2.0) < 2 / RATE_HZ
 
 
 @st.composite

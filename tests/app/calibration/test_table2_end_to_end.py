@@ -37,7 +37,9 @@ TABLE_III_DATASHEET_DEG = [(89, 174, 7), (689, 1581, 1894), (154, 259, -196), (-
 # 2-15 degrees off on a starved host were the simulator's, not the capture's: a move planned
 # between the WIMU thread reading the plan and marking its samples' times started inside
 # samples taken without it (agent/sim/motion.py, TableMotion.sample). Beside three busy loops
-# this module failed 3 of 8 times before that fix and 0 of 8 after.
+# this module failed 3 of 8 times before that fix and 0 of 8 after. Stops 120 degrees off in a
+# clean-clone CI run were the capture's: the device clock dated status lines by a backlog of
+# late WIMU bursts, and the program clock's offset fell seconds low (agent/capture_timing.py).
 TIME_SCALE = 10.0
 SAMPLE_RATE_HZ = 200.0
 GLITCH_P = 0.002
