@@ -35,7 +35,7 @@ _HISTORY_WALL_S = 10.0
 _HISTORY_BURSTS = 2048
 # Shorter wall spans (or fewer bursts) measure burst jitter, or the backlog that came right
 # after the port was flushed, rather than the clock's rate: no "now" is dated from them.
-_MIN_RATE_SPAN_WALL_S = 1.0
+_MIN_RATE_SPAN_WALL_S = 0.2
 _MIN_RATE_BURSTS = 8
 # Passes of the rate estimate's search for the least delayed bursts; the second rarely moves.
 _RATE_REFINEMENTS = 2

@@ -38,14 +38,16 @@ from bench.common import print_table, write_results  # noqa: E402
 
 CHANNEL = "gyro_z_440"
 SAMPLE_RATE_HZ = 200.0
+# A step end this far from the others' is mis-cut: a move takes it, a pause tolerates 1 s.
+MISCUT_S = 0.25
 # A stop this far off is a mis-cut step, not drift: the bias's drift over a 30 s run (the
 # simulator's walk and temperature) was at most 3.2 degrees in 6 runs on a quiet host, and a
 # mis-cut step misses tens of degrees of a move.
 MISCUT_DEG = 10.0
 
 
-def one_run(index: int, base: Path, time_scale: float) -> float:
-    """The largest stop error [deg] of one azimuth capture."""
+def one_run(index: int, base: Path, time_scale: float) -> tuple[list[int], float]:
+    """One azimuth capture: its steps' sample counts and its largest stop error [deg]."""
     truth = UnitTruth.from_seed(1000 + index, serial=f"BENCH-{index}")
     channel = truth.channels[CHANNEL]
     with SimulatedStation(truth, time_scale=time_scale, sample_rate_hz=SAMPLE_RATE_HZ,
@@ -60,7 +62,7 @@ def one_run(index: int, base: Path, time_scale: float) -> float:
             base_station.close()
             turntable.close()
     if result.outcome != "completed":
-        return float("inf")
+        return [], float("inf")
     run = read_run_dir(base / f"run{index}")
     stops = [s["stop_angle_deg"] for s in run.header["steps"]]
     column = run.channel_index(CHANNEL)
@@ -70,7 +72,16 @@ def one_run(index: int, base: Path, time_scale: float) -> float:
                   channel.sensitivity_lsb_per_unit)
     rows = azimuth_errors(run.steps, stops, column, conversion, conversion,
                           axis_sign=run.header["aligned_sign"])
-    return max(abs(r["calibrated_error_deg"]) for r in rows)
+    return [s.t_s.size for s in run.steps], max(abs(r["calibrated_error_deg"]) for r in rows)
+
+
+def cut_errors_s(counts: list[list[int]]) -> np.ndarray:
+    """Per run, how far its step ends lie from where most runs put them [s]: the pause steps
+    tile the record, each from the middle of one pause to the middle of the next, so every
+    inner step of a rightly cut run has the same length (the first and the last depend on
+    when the program started and stopped)."""
+    inner = np.array([c[1:-1] if len(c) == 6 else [0] * 4 for c in counts], dtype=float)
+    return np.max(np.abs(inner - np.median(inner, axis=0)), axis=1) / SAMPLE_RATE_HZ
 
 
 def main() -> int:
@@ -83,20 +94,26 @@ def main() -> int:
     busy = [subprocess.Popen(["sh", "-c", "while :; do :; done"]) for _ in range(args.busy)]
     try:
         with TemporaryDirectory() as tmp, ThreadPoolExecutor(args.parallel) as pool:
-            worst_deg = list(pool.map(lambda i: one_run(i, Path(tmp), args.time_scale),
-                                      range(args.runs)))
+            results = list(pool.map(lambda i: one_run(i, Path(tmp), args.time_scale),
+                                    range(args.runs)))
     finally:
         for process in busy:
             process.kill()
             process.wait()
-    worst = np.array(worst_deg)
+    worst_deg = [w for _, w in results]
+    cut_s = cut_errors_s([c for c, _ in results])
     row = {"runs": args.runs, "parallel": args.parallel, "busy loops": args.busy,
            "time scale": args.time_scale,
-           "cut right": int(np.sum(worst < MISCUT_DEG)),
-           "median worst stop, deg": round(float(np.median(worst)), 2),
-           "max worst stop, deg": round(float(np.max(worst)), 2)}
+           f"cut within {MISCUT_S:g} s": int(np.sum(cut_s <= MISCUT_S)),
+           "median cut error, s": round(float(np.median(cut_s)), 3),
+           "max cut error, s": round(float(np.max(cut_s)), 3),
+           f"stops within {MISCUT_DEG:g} deg": int(np.sum(np.array(worst_deg) < MISCUT_DEG)),
+           "max stop error, deg": round(float(np.max(worst_deg)), 2)}
     print_table([row], list(row))
-    print(f"JSON: {write_results('capture', {**row, 'worst_stop_deg': worst_deg})}")
+    path = write_results("capture", {**row, "worst_stop_deg": worst_deg,
+                                     "cut_error_s": cut_s.tolist(),
+                                     "step_samples": [c for c, _ in results]})
+    print(f"JSON: {path}")
     return 0
 
 
