@@ -10,7 +10,7 @@ def pytest_addoption(parser):
                           "Default: our `wimucal agent` on the simulator.")
 
 
-# The longest modules (pytest --durations) start first: under `-n 3 --dist loadscope` a worker
+# The longest modules (pytest --durations) start first: under `-n 2 --dist loadscope` a worker
 # takes whole modules in collection order, and one of these left for last runs alone.
 LONGEST_FIRST = (
     "tests/pages/test_unit_plan.py",
