@@ -242,8 +242,10 @@ def test_a_message_refused_for_good_is_set_aside_and_a_retryable_one_is_resent(
     for message in messages:
         link.send(message)
     wait_until(lambda: len(peer.received) == 5)
-    wait_until(lambda: not link.spool.holds(7, 1))
-    assert link.spool.holds(7, 2) and len(link.spool) == 1
+    # The acks, the refusal for good and the retryable one each come when they come: wait
+    # until only one message is held, then say which.
+    wait_until(lambda: len(link.spool) == 1)
+    assert link.spool.holds(7, 2)
     spool_dir = tmp_path / "spool"
     refused = sorted(spool_dir.glob("*.refused"))
     assert len(refused) == 1 and parse_agent_message(refused[0].read_text()).index == 1

@@ -26,9 +26,11 @@ from tests.e2e.conftest import (
 from tests.e2e.test_end_to_end import QUICK_STEPS, RUN_TIMEOUT_S, _finished
 
 STATION = "lab-backup"
-# Slow enough that run 2 is still streaming when the backup (a fresh process) is done.
-TIME_SCALE = 3.0
-STEPS_BEFORE_BACKUP = 2
+# Slow enough that run 2 is still streaming when the backup (a fresh process) is done: at x3
+# with the backup after 2 steps, run 2 (~3.8 s of wall time left) once finished first, in a
+# loaded run with three test processes on two cores; at x2 after 1 step, ~6.6 s are left.
+TIME_SCALE = 2.0
+STEPS_BEFORE_BACKUP = 1
 
 
 def _start(api, serial: str) -> int:
