@@ -9,12 +9,13 @@ decided in WIMU time from the controller's *reported* times, never from when a l
 to arrive:
 
 - `DeviceClock` turns sequence numbers into WIMU seconds and estimates WIMU "now" at a wall
-  time from the best of the last seconds' bursts (each burst is a lower bound: it
+  time from the best of the last 10 s of bursts (each burst is a lower bound: it was taken
+  before it came), so a stretch of late bursts does not drag it.
 - `ProgramClock` maps the controller's program time onto WIMU time by one offset. Each line
   gives `WIMU now at arrival - its program time`, which is the true offset plus that line's
-  delay (less any lag of the "now" estimate); a low quantile over recent lines is the
-  prompt ones' value. A late STEPEND then no
-  longer lets the next ramp into a step: its own time says when the step ended.
+  delay; a low quantile over recent lines, dated by the device clock as it stands when
+  asked, is the prompt ones' value. A late STEPEND then no longer lets the next ramp into a
+  step: its own time says when the step ended.
 - `SampleRecord` keeps the run's samples (and the reported rates) until a window is cut from
   them, by WIMU time alone, so membership does not depend on which stream came first.
 """
