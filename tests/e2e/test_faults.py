@@ -57,6 +57,11 @@ TIME_SCALE = 8.0
 # A quick-profile step frame is ~20 kB (docs/agent-protocol.md): a connection is cut part way
 # through its second step, so every cut lands mid-frame and progress is still possible.
 CUT_AFTER_UPSTREAM_BYTES = 30_000
+# ... as long as the steps reach the spool one by one: the agent sends its spool back to back
+# on each connection, so two steps queued by a starved agent are cut before any ack can come
+# back, on every connection (two clean-clone runs timed out so). The cut test's station runs
+# slower, so a stall of the agent queues fewer steps.
+CUT_TEST_TIME_SCALE = 4.0
 # Simulated seconds the table must keep a rate of 0 to count as stopped, not passing zero.
 STOPPED_FOR_SIM_S = 2.0
 # The SQLite database's disk for the disk-full fault: room for the schema and a run, then filled.
@@ -74,9 +79,9 @@ def stack(tmp_path):
     started = []
 
     def make(server: ServerProcess, name: str = "lab-1", *, seed: int = 1,
-             via: LinkProxy | None = None):
+             via: LinkProxy | None = None, time_scale: float = TIME_SCALE):
         token = create_station(server.database_url, name)
-        simulator = SimulatorProcess(tmp_path, seed=seed, time_scale=TIME_SCALE)
+        simulator = SimulatorProcess(tmp_path, seed=seed, time_scale=time_scale)
         started.append(simulator)
         agent = AgentProcess(via.url if via else server.url, token, simulator.ports,
                              tmp_path / f"agent-{name}", name)
@@ -164,7 +169,7 @@ def test_a_websocket_dropped_after_every_step_and_mid_frame_loses_and_duplicates
         server, stack):
     proxy = LinkProxy(server.port, cut_after_upstream_bytes=CUT_AFTER_UPSTREAM_BYTES)
     try:
-        _, simulator, agent = stack(server, via=proxy)
+        _, simulator, agent = stack(server, via=proxy, time_scale=CUT_TEST_TIME_SCALE)
         with api_client(server, "operator") as api:
             run_id = _start_run(api)
             stored_count = 0

@@ -30,7 +30,7 @@ TABLE_II = [(2211.265489, 1.740461), (2378.852656, 3.702272), (2192.587658, 3.80
 # Table III, datasheet column, at the 180, 360 and final 0 degree stops (its steps 2, 4, 6)
 TABLE_III_DATASHEET_DEG = [(89, 174, 7), (689, 1581, 1894), (154, 259, -196), (-31, -165, -821),
                            (-104, -264, -918), (-119, -169, -477)]
-# x10 on a loaded 2-core machine: the capture places the controller's events in WIMU time by
+# On a loaded 2-core machine the capture places the controller's events in WIMU time by
 # the controller's own reported times (agent/capture_timing.py), not by when its status lines
 # arrive, so scheduling delays no longer move a window (they once put the azimuth 0.4-18
 # degrees off and rate-run offsets 3 standard errors off at x10 under load). Stops integrated
@@ -40,7 +40,10 @@ TABLE_III_DATASHEET_DEG = [(89, 174, 7), (689, 1581, 1894), (154, 259, -196), (-
 # this module failed 3 of 8 times before that fix and 0 of 8 after. Stops 120 degrees off in a
 # clean-clone CI run were the capture's: the device clock dated status lines by a backlog of
 # late WIMU bursts, and the program clock's offset fell seconds low (agent/capture_timing.py).
-TIME_SCALE = 10.0
+# x5: in a later clean-clone run on a starved host (pytest 968 s against 683-825 s) the
+# base station's FIFO overflowed at x10, 1.6 s of samples were lost and no integral can
+# survive that; at x5 the same stall of the agent loses half as much simulated time.
+TIME_SCALE = 5.0
 SAMPLE_RATE_HZ = 200.0
 GLITCH_P = 0.002
 PARALLEL_UNITS = 2
