@@ -10,6 +10,7 @@ import pytest
 from app.models import AuditEvent, RunReference
 from app.services import Conflict, Invalid, equipment, profiles, runs, stations
 
+# Only dates on or before today are built from it: the suite may run past midnight.
 TODAY = equipment.today()
 
 
@@ -60,7 +61,6 @@ def test_the_newest_certificate_is_in_force_and_registering_retires_the_old(sess
 
 @pytest.mark.parametrize("field, value, message", [
     ("certificate_number", " ", "certificate number"),
-    ("calibrated_on", TODAY + timedelta(days=1), "no later than today"),
     ("interval_days", 0, "1 to 3650"),
 ])
 def test_a_bad_certificate_is_refused(session, station, field, value, message):
@@ -69,6 +69,17 @@ def test_a_bad_certificate_is_refused(session, station, field, value, message):
               "interval_days": 365, field: value}
     with pytest.raises(Invalid, match=message):
         equipment.record_calibration(session, table.id, actor="quinn", **fields)
+
+
+def test_a_certificate_dated_after_today_is_refused(session, station):
+    # Today is read here, not at import: a suite that runs past midnight made the module's
+    # TODAY + 1 day today, and the refusal never came.
+    table = equipment.register(session, station, "turntable", "NSC-1S", "quinn")
+    with pytest.raises(Invalid, match="no later than today"):
+        equipment.record_calibration(
+            session, table.id, certificate_number="C-1", calibrated_by="Lab",
+            calibrated_on=equipment.today() + timedelta(days=1), interval_days=365,
+            actor="quinn")
 
 
 def test_an_out_of_date_turntable_refuses_a_run_and_an_override_is_audited(session, station):
