@@ -96,6 +96,7 @@ class Link:
         self._stopped = threading.Event()
         self._wake = threading.Condition()
         self._spool_dirty = False
+        self._answered = False                 # the server has acked or refused on this link
         self._latest_status: Status | None = None
         self._status_pending = False
         self._ws: ClientConnection | None = None
@@ -174,6 +175,8 @@ class Link:
             log.info("cannot reach %s: %s", self.url, exc)
             return False
         self._ws = ws
+        with self._wake:
+            self._answered = False
         welcomed = False
         sender = None
         try:
@@ -182,9 +185,10 @@ class Link:
                 self.station = self._await_welcome(ws)
                 welcomed = True
                 self.connections += 1
+                held = self.spool.after(-1)  # the backlog: what was put before we were online
                 self.online.set()
                 log.info("connected to %s as station %s", self.url, self.station)
-                sender = threading.Thread(target=self._send_loop, args=(ws,),
+                sender = threading.Thread(target=self._send_loop, args=(ws, held),
                                           name="agent-link-send", daemon=True)
                 sender.start()
                 while True:
@@ -247,15 +251,30 @@ class Link:
                 if whole_run or message.index is not None:
                     self.spool.set_aside(message.run_id, None if whole_run else message.index,
                                          message.message)
+        if isinstance(message, (Ack, ServerError)):
+            with self._wake:
+                self._answered = True
+                self._wake.notify_all()
 
-    def _send_loop(self, ws: ClientConnection) -> None:
+    def _send_loop(self, ws: ClientConnection, held: list[tuple[int, str]]) -> None:
         """Send the spool from its start (the resend), then whatever is put (new or replaced),
-        until closed."""
+        until closed.
+
+        A resend starts with the first message `held` alone, and the rest follow once the
+        server has answered it: a link that drops after every few tens of kB, before any ack
+        is back, would otherwise carry the same backlog again and again and never move on.
+        This way each connection gets at least one message acked."""
         sent_revision = -1
+        probe_revision = held[0][0] if held else None
         with self._wake:
             self._spool_dirty = True
             self._status_pending = self._latest_status is not None
         try:
+            if held:
+                ws.send(held[0][1])
+                with self._wake:
+                    self._wake.wait_for(lambda: self._answered or self._ws is not ws
+                                        or self._stopping.is_set())
             while True:
                 with self._wake:
                     self._wake.wait_for(lambda: self._spool_dirty or self._status_pending
@@ -269,7 +288,8 @@ class Link:
                     ws.send(status.to_json())
                 # Spool order is not revision order when a held message was replaced.
                 for revision, text in self.spool.after(sent_revision):
-                    ws.send(text)
+                    if revision != probe_revision:  # a refused probe is not sent twice
+                        ws.send(text)
                     sent_revision = max(sent_revision, revision)
         except (ConnectionClosed, OSError):
             return  # the receive loop sees the closure and reconnects

@@ -188,6 +188,48 @@ def test_unacked_messages_are_resent_in_order_after_a_dropped_connection(peer, m
     assert len(peer.hellos[1].pending[0].step_indices) == 3
 
 
+class CuttingPeer(Peer):
+    """A link that dies before an ack can come back, as a proxy that cuts each connection
+    after some tens of kB: a message is acked only if no other follows it within
+    `QUIET_S`; one that follows sooner cuts the connection."""
+
+    QUIET_S = 0.2
+
+    def _handle(self, ws: ServerConnection) -> None:
+        self.hellos.append(parse_agent_message(ws.recv()))
+        ws.send(Welcome(station="lab-1").to_json())
+        try:
+            frame = ws.recv()
+            while True:
+                message = parse_agent_message(frame)
+                self.received.append(message)
+                try:
+                    frame = ws.recv(timeout=self.QUIET_S)
+                except TimeoutError:
+                    ws.send(Ack(run_id=message.run_id, index=ack_subject(message)).to_json())
+                    frame = ws.recv()
+                else:
+                    ws.close(1011, "cut")
+                    return
+        except ConnectionClosed:
+            pass
+
+
+def test_a_backlog_drains_over_a_link_cut_before_any_ack_comes_back(make_link, tmp_path):
+    held = Spool(tmp_path / "spool")  # held before the link connects, as after an outage
+    messages = _run_messages(3)
+    for message in messages:
+        held.put(message)
+    cutting = CuttingPeer()
+    try:
+        link = make_link(cutting.url)
+        # Sent back to back, the backlog was cut at its second message on every connection.
+        wait_until(lambda: len(link.spool) == 0)
+        assert len(cutting.hellos) <= len(messages) + 1
+    finally:
+        cutting.stop()
+
+
 def test_a_message_replaced_after_it_was_sent_is_sent_again_on_the_same_connection(
         peer, make_link):
     peer.acking = False  # the first version stays held, as when its ack has not come yet
