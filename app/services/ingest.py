@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
+from sqlalchemy import select, tuple_
 from sqlalchemy.orm import Session, joinedload, sessionmaker
 
 from app.contracts import header as headers
@@ -54,9 +55,13 @@ class StationRevoked(Exception):
     in another process): the connection must end, as a hello with its token would."""
 
 
+# Every message reads its run, the run's station and its device.
+_RUN_WITH_OWNERS = (joinedload(Run.station), joinedload(Run.device))
+
+
 def _owned_run(session: Session, station_name: str, run_id: int) -> Run:
-    try:  # one query for the run, its station and its device: every message reads all three
-        run = runs.get_run(session, run_id, joinedload(Run.station), joinedload(Run.device))
+    try:  # one query for the run, its station and its device, unless its group loaded them
+        run = runs.get_run(session, run_id, *_RUN_WITH_OWNERS)
     except NotFound as exc:
         raise Refused("unknown_run", exc.message) from None
     owner = run.station
@@ -128,14 +133,15 @@ def _check_step(run: Run, message: StepMessage, t_s: np.ndarray) -> None:
         raise Refused("bad_step", f"step {message.index} {problem}")
 
 
-def _store_step(session: Session, run: Run, message: StepMessage) -> Step | None:
+def _store_step(session: Session, run: Run, message: StepMessage,
+                stored: dict[tuple[int, int], Step] | None) -> Step | None:
     t_s, table_rate_dps, codes = message.samples.arrays()  # decoded once per step
     _check_step(run, message, t_s)
     try:
         return runs.store_step(session, run.id, index=message.index,
                                commanded_rate_dps=message.commanded_rate_dps, t_s=t_s,
                                table_rate_dps=table_rate_dps, codes=codes,
-                               extra=message.extra or None)
+                               extra=message.extra or None, stored=stored)
     except Conflict as exc:
         raise Refused("step_conflict", exc.message) from None
     except Invalid as exc:
@@ -153,8 +159,10 @@ class Stored:
     step_summary: dict[str, Any] | None = None
 
 
-def _store_in(session: Session, station_name: str, message: Reliable) -> Stored:
-    """Store one acknowledged-kind message in `session`, uncommitted."""
+def _store_in(session: Session, station_name: str, message: Reliable,
+              stored_steps: dict[tuple[int, int], Step] | None = None) -> Stored:
+    """Store one acknowledged-kind message in `session`, uncommitted; `stored_steps` as
+    runs.store_step's `stored`."""
     summary = None
     run = _owned_run(session, station_name, message.run_id)
     if isinstance(message, RunStarted):
@@ -163,7 +171,7 @@ def _store_in(session: Session, station_name: str, message: Reliable) -> Stored:
         if changed:
             runs.mark_started(session, message.run_id, message.header)
     elif isinstance(message, StepMessage):
-        step = _store_step(session, run, message)
+        step = _store_step(session, run, message, stored_steps)
         changed, summary = step is not None, step.summary if step is not None else None
     elif isinstance(message, RunFinished):
         session.flush()  # the run's analysis reads its steps, a group's pending ones too
@@ -190,6 +198,27 @@ def store(session_factory: sessionmaker[Session], station_name: str,
     return stored
 
 
+def _load_runs(session: Session, items: list[tuple[str, Reliable]]) -> list[Run]:
+    """A group's runs with their stations and devices, in one query instead of one per
+    message (on PostgreSQL each was a round trip). The caller holds the list while the group
+    is stored: the session's identity map keeps only weak references, and a run let go of
+    would be loaded again."""
+    run_ids = {message.run_id for _, message in items}
+    return list(session.scalars(select(Run).where(Run.id.in_(run_ids))
+                                .options(*_RUN_WITH_OWNERS)))
+
+
+def _stored_steps(session: Session,
+                  items: list[tuple[str, Reliable]]) -> dict[tuple[int, int], Step]:
+    """A group's steps already stored, by (run id, index): one query instead of one per step."""
+    keys = {(message.run_id, message.index) for _, message in items
+            if isinstance(message, StepMessage)}
+    if not keys:
+        return {}
+    found = session.scalars(select(Step).where(tuple_(Step.run_id, Step.index).in_(keys)))
+    return {(step.run_id, step.index): step for step in found}
+
+
 def store_group(session_factory: sessionmaker[Session],
                 items: list[tuple[str, Reliable]]) -> list[Stored | Exception]:
     """Store several stations' messages (station name, message) in one transaction: one
@@ -201,8 +230,10 @@ def store_group(session_factory: sessionmaker[Session],
         # sent twice within one group is then caught by the (run, index) unique constraint,
         # and the messages are stored one by one below, where the resend is seen as such.
         with session_factory() as session, session.no_autoflush:
+            held = _load_runs(session, items)  # noqa: F841 - see _load_runs
+            stored_steps = _stored_steps(session, items)
             results: list[Stored | Exception] = [
-                _store_in(session, station, message) for station, message in items]
+                _store_in(session, station, message, stored_steps) for station, message in items]
             session.commit()
         return results
     except Exception:  # noqa: BLE001 - sorted out below, message by message

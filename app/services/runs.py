@@ -136,8 +136,11 @@ def _channel_names(run: Run) -> list[str] | None:
 
 
 def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps: float,
-               t_s, table_rate_dps, codes, extra: dict | None = None) -> Step | None:
-    """Store one step; the new Step, or None if this exact step was already stored."""
+               t_s, table_rate_dps, codes, extra: dict | None = None,
+               stored: dict[tuple[int, int], Step] | None = None) -> Step | None:
+    """Store one step; the new Step, or None if this exact step was already stored.
+    `stored`, when given, holds every step already stored among those the caller is storing,
+    by (run id, index), looked up together: one query for a group of steps, not one each."""
     run = get_run(session, run_id)
     if not isinstance(index, int) or index < 0:
         raise Invalid(f"step index {index!r}: expected an integer >= 0")
@@ -146,7 +149,10 @@ def store_step(session: Session, run_id: int, *, index: int, commanded_rate_dps:
     names = _channel_names(run)
     data = samples_codec.validate(t_s, table_rate_dps, codes, len(names) if names else None)
     digest = samples_codec.content_sha256(commanded_rate_dps, data)
-    existing = session.scalar(select(Step).where(Step.run_id == run_id, Step.index == index))
+    if stored is None:
+        existing = session.scalar(select(Step).where(Step.run_id == run_id, Step.index == index))
+    else:
+        existing = stored.get((run_id, index))
     if existing is not None:
         if existing.content_sha256 != digest or (existing.extra or None) != (extra or None):
             raise Conflict(f"run {run_id} step {index} is already stored with a different "

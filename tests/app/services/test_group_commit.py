@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import event, func, select
 
 from app.contracts.protocol import RunFinished, RunStarted, Samples, StepMessage
 from app.models import Step
@@ -70,6 +70,34 @@ def test_a_step_sent_twice_in_one_group_is_stored_once(session_factory, started_
     results = ingest.store_group(session_factory, items)
     assert [r.changed for r in results if isinstance(r, ingest.Stored)] == [True, True, False]
     assert _stored_steps(session_factory) == 2
+
+
+def _selects_while_storing(engine, session_factory, items) -> list[str]:
+    statements: list[str] = []
+
+    def seen(conn, cursor, statement, parameters, context, executemany) -> None:
+        if statement.lstrip().upper().startswith("SELECT"):
+            statements.append(statement)
+
+    event.listen(engine, "before_cursor_execute", seen)
+    try:
+        results = ingest.store_group(session_factory, items)
+    finally:
+        event.remove(engine, "before_cursor_execute", seen)
+    assert all(isinstance(r, ingest.Stored) and r.changed for r in results), results
+    return statements
+
+
+def test_a_group_reads_its_runs_and_stored_steps_in_two_queries_whatever_its_size(
+        engine, session_factory, started_runs):
+    """Looking up each message's run and step was a round trip each on PostgreSQL; a group
+    looks both up once, so a larger group costs no more queries."""
+    a = STATIONS[0]
+    one = _selects_while_storing(engine, session_factory, [(a, _step(started_runs[a], 0))])
+    every = _selects_while_storing(engine, session_factory,
+                                   [(name, _step(started_runs[name], i))
+                                    for i in (1, 2) for name in STATIONS])
+    assert len(one) == len(every) == 2, every
 
 
 def test_a_run_finished_in_the_group_of_its_last_steps_is_analysed_with_them(
