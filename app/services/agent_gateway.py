@@ -2,7 +2,10 @@
 
 The hello is authenticated with the station token, then every run_started / step /
 run_finished is stored through `ingest` in a worker thread (steps of all stations in groups,
-app/services/group_commit.py) and acknowledged only after its commit. A resend of something
+app/services/group_commit.py) and acknowledged only after its commit. Up to STEPS_IN_FLIGHT
+steps of one connection are stored at once, so that a station's backlog fills a group instead
+of waiting a commit per step; a run_started or run_finished waits until every step read before
+it is stored (its run's analysis sees them all). A resend of something
 already stored is acknowledged again without storing it twice. A refused message gets an
 `error` naming it and no ack; a storage failure (the database or its disk) closes the
 connection (1011) so the agent reconnects with backoff and resends. A station revoked
@@ -14,6 +17,8 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Coroutine
+from typing import Any
 
 import anyio.to_thread
 from sqlalchemy.exc import SQLAlchemyError
@@ -49,6 +54,41 @@ from app.services.station_commands import Connection, StationConnections, refuse
 log = logging.getLogger(__name__)
 
 HELLO_TIMEOUT_S = 10.0
+# Steps of one connection being stored at once. Reading stops while this many are, so a
+# station's backlog is held back by TCP rather than in the server's memory (8 x ~60 kB).
+STEPS_IN_FLIGHT = 8
+
+
+class _StepsInFlight:
+    """One connection's steps being stored, each a task that stores and answers its step.
+    `ended` is set once one of them ended the connection (storage failed, station revoked)."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+        self.tasks: set[asyncio.Task[bool]] = set()
+        self.ended = False
+
+    async def room(self) -> None:
+        """Wait until fewer than `limit` steps are being stored."""
+        while len(self.tasks) >= self.limit:
+            await asyncio.wait(set(self.tasks), return_when=asyncio.FIRST_COMPLETED)
+
+    def start(self, store: Coroutine[Any, Any, bool]) -> None:
+        task = asyncio.create_task(store)
+        self.tasks.add(task)
+        task.add_done_callback(self._done)
+
+    def _done(self, task: asyncio.Task[bool]) -> None:
+        self.tasks.discard(task)
+        if task.cancelled() or task.exception() is not None or not task.result():
+            self.ended = True
+            if not task.cancelled() and task.exception() is not None:
+                log.error("storing a step failed", exc_info=task.exception())
+
+    async def drain(self) -> None:
+        """Wait until every step added so far is stored and answered."""
+        if self.tasks:
+            await asyncio.wait(set(self.tasks))
 
 
 class AgentGateway:
@@ -69,16 +109,19 @@ class AgentGateway:
         connection = await self._handshake(websocket)
         if connection is None:
             return
+        steps = _StepsInFlight(STEPS_IN_FLIGHT)
         try:
-            while True:
+            while not steps.ended:
                 frame = await websocket.receive()
                 if frame["type"] == "websocket.disconnect":
                     return
-                if not await self._handle(connection, frame.get("text") or frame.get("bytes")):
+                if not await self._handle(connection, steps,
+                                          frame.get("text") or frame.get("bytes")):
                     return
         except WebSocketDisconnect:
             return
         finally:
+            await steps.drain()  # their commits land (and are answered, if the peer is there)
             self.connections.remove(connection)
 
     async def _hello(self, websocket: WebSocket) -> Hello | None:
@@ -134,7 +177,8 @@ class AgentGateway:
         log.info("station %s online (%d unacknowledged runs held)", station, len(hello.pending))
         return connection
 
-    async def _handle(self, connection: Connection, frame: str | bytes | None) -> bool:
+    async def _handle(self, connection: Connection, steps: _StepsInFlight,
+                      frame: str | bytes | None) -> bool:
         """Handle one frame; False when the connection must end."""
         try:
             message = parse_agent_message(frame if frame is not None else b"")
@@ -143,8 +187,14 @@ class AgentGateway:
             return True
         if isinstance(message, Status):
             connection.status = self.feed.on_status(connection.station, message)
-        elif isinstance(message, (RunStarted, StepMessage, RunFinished)):
-            return await self._store(connection, message)
+        elif isinstance(message, StepMessage):
+            await steps.room()
+            if steps.ended:
+                return False
+            steps.start(self._store_step(connection, message))
+        elif isinstance(message, (RunStarted, RunFinished)):
+            await steps.drain()
+            return not steps.ended and await self._store(connection, message)
         elif isinstance(message, AgentError):
             log.warning("station %s reports: %s", connection.station, message.message)
         else:
@@ -160,6 +210,12 @@ class AgentGateway:
                 self.metrics.steps_ingested.inc()
         elif isinstance(message, RunFinished) and stored.changed:
             self.metrics.runs_finished.labels(outcome=message.outcome).inc()
+
+    async def _store_step(self, connection: Connection, message: StepMessage) -> bool:
+        try:
+            return await self._store(connection, message)
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            return False  # the peer left before its answer: it resends, and gets an ack then
 
     async def _store(self, connection: Connection,
                      message: RunStarted | StepMessage | RunFinished) -> bool:

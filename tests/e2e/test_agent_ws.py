@@ -125,6 +125,29 @@ def test_a_run_is_stored_acked_after_commit_and_resends_are_not_stored_twice(cli
                          .where(Calibration.run_id == run_id)) > 0
 
 
+def test_a_run_finished_sent_right_behind_its_steps_is_stored_after_all_of_them(client, app):
+    """Several steps of one connection are stored at once (agent_gateway.STEPS_IN_FLIGHT); a
+    run_finished read while they are still being stored waits for them, so the run's analysis
+    sees every step: it is completed, not incomplete."""
+    token = _station(app)
+    run_id = _queued_run(app)
+    messages = [RunStarted(run_id=run_id, header=quick_header("WIMU-0001")),
+                *(_step_message(run_id, i) for i in range(len(QUICK_RATES_DPS))),
+                RunFinished(run_id=run_id, outcome="completed", steps_total=len(QUICK_RATES_DPS))]
+    with _agent(client, token) as (session, _):
+        session.send_text(messages[0].to_json())
+        assert parse_server_message(session.receive_text()) == Ack(run_id=run_id, index="started")
+        for message in messages[1:]:  # no ack awaited: a backlog, as after an outage
+            session.send_text(message.to_json())
+        answers = [parse_server_message(session.receive_text()) for _ in messages[1:]]
+    assert answers == [Ack(run_id=run_id, index=ack_subject(m)) for m in messages[1:]]
+    with app.state.session_factory() as db:
+        run = db.get(Run, run_id)
+        assert run.status == "completed", run.reason
+        assert db.scalar(select(func.count()).select_from(Calibration)
+                         .where(Calibration.run_id == run_id)) > 0
+
+
 def test_bad_and_foreign_messages_are_refused_on_the_wire_and_not_acked(client, app):
     token = _station(app)
     _station(app, "lab-2")
