@@ -6,10 +6,12 @@ STAMP   := $(VENV)/.installed
 
 .PHONY: demo test lint bench venv system-deps clean
 
+# uv installs the ~110 packages in ~10 s where pip took ~60 s of a clean clone's `make test`.
+# pip stays in the venv: it is what a lab PC installs the agent with (tests/test_agent_install.py).
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install -q uv
+	$(BIN)/uv pip install -q --python $(BIN)/python -e '.[test]'
 	touch $(STAMP)
 
 venv: $(STAMP)
