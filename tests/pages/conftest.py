@@ -122,7 +122,10 @@ class Server:
         return any(s["name"] == STATION and s["online"] for s in stations)
 
 
-@pytest.fixture(scope="session")
+# Per module, not per session: Playwright's sync API runs an asyncio loop in the main thread
+# for as long as it is started, and any later test in the same xdist worker that calls
+# asyncio.run() then fails ("cannot be called from a running event loop").
+@pytest.fixture(scope="module")
 def browser() -> Browser:
     if not Path(CHROMIUM).exists():
         pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium package "
