@@ -27,7 +27,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.requests import Request
 
 from app.models import RUN_FINISHED, Run
-from app.pages import run_view
+from app.pages import dashboard, run_view
 from app.pages.shared_renders import SharedRenders
 from app.pages.sse import KEEP_ALIVE, KEEPALIVE_S, RETRY, STREAM_MAX_S, Subscriptions, sse
 from app.pages.templating import render_fragment
@@ -238,6 +238,24 @@ async def station_events(hub: StationHub, session_factory: sessionmaker[Session]
             subscriptions.drain()
             yield await rendered(woken_at)
             last_sent_s = time.monotonic()
+
+
+def dashboard_renderer(request: Request, hub: StationHub,
+                       session_factory: sessionmaker[Session]) -> Callable[[], str]:
+    return renderer(request, hub, session_factory, "_partials/dashboard_live.html",
+                    dashboard.dashboard)
+
+
+async def dashboard_now(request: Request, hub: StationHub,
+                        session_factory: sessionmaker[Session], renders: SharedRenders,
+                        role: str) -> str:
+    """The dashboard's live part for a page load: the dashboard stream's latest render for
+    `role` if it started within DASHBOARD_MIN_INTERVAL_S (the stream shows nothing fresher),
+    else a new render that the streams then share. 50 watchers and a page load per second
+    made one render each before; under `bench load` the page was the slowest thing served."""
+    return await renders.recent(("dashboard", role), DASHBOARD_MIN_INTERVAL_S,
+                                hub.feed.version,
+                                dashboard_renderer(request, hub, session_factory))
 
 
 def renderer(request: Request, hub: StationHub, session_factory: sessionmaker[Session],

@@ -36,8 +36,7 @@ async def stream_run(request: Request, session: SessionDep, hub: HubDep,
 async def stream_dashboard(request: Request, session: SessionDep, hub: HubDep,
                            session_factory: SessionFactoryDep, renders: SharedRendersDep,
                            user: CurrentUser) -> StreamingResponse:
-    render = live_streams.renderer(request, hub, session_factory,
-                                   "_partials/dashboard_live.html", dashboard.dashboard)
+    render = live_streams.dashboard_renderer(request, hub, session_factory)
     return event_stream(session, live_streams.station_events(
         hub, session_factory, renders, ("dashboard", user.role), "dashboard", render))
 

@@ -7,12 +7,15 @@ sent to /login), and every form post a role and the session's CSRF token (docs/s
 """
 from __future__ import annotations
 
+import anyio.from_thread
 from fastapi import APIRouter, Request
+from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
+from markupsafe import Markup
 
-from app.deps import CurrentUser, HubDep, SessionDep
-from app.pages import dashboard, quality_view
-from app.pages.templating import STATIC_DIR, render
+from app.deps import CurrentUser, HubDep, SessionDep, SessionFactoryDep, SharedRendersDep
+from app.pages import live_streams, quality_view
+from app.pages.templating import STATIC_DIR, is_htmx, render
 from app.routes import (
     live,
     pages_admin,
@@ -30,11 +33,16 @@ router.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
 
 
 @router.get("/")
-def view_dashboard(request: Request, session: SessionDep, hub: HubDep, _user: CurrentUser):
+def view_dashboard(request: Request, session: SessionDep, hub: HubDep,
+                   session_factory: SessionFactoryDep, renders: SharedRendersDep,
+                   user: CurrentUser):
+    live_html = Markup(anyio.from_thread.run(live_streams.dashboard_now, request, hub,
+                                             session_factory, renders, user.role))
+    if is_htmx(request):
+        return HTMLResponse(live_html)
     return render(request, "dashboard.html", {
-        "section": "dashboard", **dashboard.dashboard(session, hub),
-        "due": quality_view.falling_due(session, equipment.today())},
-        fragment="_partials/dashboard_live.html")
+        "section": "dashboard", "live_html": live_html,
+        "due": quality_view.falling_due(session, equipment.today())})
 
 
 for module in (pages_runs, pages_devices, pages_catalogue, pages_limits, pages_certificates,

@@ -59,3 +59,17 @@ def test_since_shares_a_render_started_after_the_waking_event_only():
         return first, shared, fresh, renders.renders
 
     assert asyncio.run(dashboard()) == ("v1", "v1", "v2", 2)
+
+
+def test_recent_shares_a_render_younger_than_its_age_and_the_stream_shares_it_back():
+    async def page_loads() -> tuple[str, str, str, str, int]:
+        renders = SharedRenders()
+        state = {"text": "v1"}
+        first = await renders.recent("dashboard", 60.0, 1, lambda: state["text"])
+        state["text"] = "v2"
+        shared = await renders.recent("dashboard", 60.0, 5, lambda: state["text"])
+        fresh = await renders.recent("dashboard", 0.0, 5, lambda: state["text"])  # too old
+        woken = await renders.since("dashboard", 5, 5, lambda: state["text"])  # page's, at 5
+        return first, shared, fresh, woken, renders.renders
+
+    assert asyncio.run(page_loads()) == ("v1", "v1", "v2", "v2", 2)
