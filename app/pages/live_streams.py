@@ -251,8 +251,8 @@ async def dashboard_now(request: Request, hub: StationHub,
                         role: str) -> str:
     """The dashboard's live part for a page load: the dashboard stream's latest render for
     `role` if it started within DASHBOARD_MIN_INTERVAL_S (the stream shows nothing fresher),
-    else a new render that the streams then share. 50 watchers and a page load per second
-    made one render each before; under `bench load` the page was the slowest thing served."""
+    else a new render that the streams then share. Before, every page load rendered its own
+    beside the streams' shared one, and under `bench load` the dashboard was the slowest page."""
     return await renders.recent(("dashboard", role), DASHBOARD_MIN_INTERVAL_S,
                                 hub.feed.version,
                                 dashboard_renderer(request, hub, session_factory))
