@@ -8,10 +8,13 @@ STAMP   := $(VENV)/.installed
 
 # uv installs the ~110 packages in ~10 s where pip took ~60 s of a clean clone's `make test`.
 # pip stays in the venv: it is what a lab PC installs the agent with (tests/test_agent_install.py).
+# --compile-bytecode, as pip does by default: where PYTHONDONTWRITEBYTECODE is set (this
+# machine's CI sets it) nothing is ever cached, and every server, simulator and agent process
+# the suite starts compiled its imports afresh (a `wimucal serve` start took 4.1-4.8 CPU-s, now 2.3).
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q uv
-	$(BIN)/uv pip install -q --python $(BIN)/python -e '.[test]'
+	$(BIN)/uv pip install -q --python $(BIN)/python --compile-bytecode -e '.[test]'
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -33,7 +36,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
+# Our own code is compiled too (under a second; only what changed since): ~0.3 CPU-s more off
+# each process the suite starts, with PYTHONDONTWRITEBYTECODE set or not.
 test: $(STAMP) system-deps lint
+	$(BIN)/python -m compileall -q app agent tests bench migrations
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP) system-deps

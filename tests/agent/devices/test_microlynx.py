@@ -207,7 +207,13 @@ def test_garbled_controller_is_counted_never_crashes(driver, sim):
     sim.garble = 1.0
     with pytest.raises(DeviceError, match="did not answer 'PRINT POS' within 0.3 s"):
         driver.command("PRINT POS", timeout_s=0.3)
-    assert driver.read_status(0.3) is None
+    # Lines the controller sent before the noise began may still be in the pty or the
+    # driver's queue (a loaded machine delays the reader); after those, nothing decodes.
+    # The program prints many more than ten statuses while it dwells.
+    sent_before_noise = []
+    while (status := driver.read_status(0.3)) is not None:
+        sent_before_noise.append(status)
+        assert len(sent_before_noise) < 10, f"statuses decode through the noise: {status}"
     assert driver.malformed_lines > 0
     sim.garble = 0.0
     assert run_to_end(driver)[-1].state is State.DONE
