@@ -174,7 +174,7 @@ def _serve(database_url: str, work: Path) -> tuple[subprocess.Popen, str]:
         if server.poll() is not None or time.monotonic() > deadline:
             raise RuntimeError(f"the server did not start: {(work / 'server.log').read_text()}")
         try:
-            if httpx.get(f"http://127.0.0.1:{port}/openapi.json", timeout=2).status_code == 200:
+            if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=2).status_code == 200:
                 return server, f"ws://127.0.0.1:{port}/agent/ws"
         except httpx.HTTPError:
             time.sleep(0.1)

@@ -9,11 +9,14 @@ so queries can filter on it; the events are the history.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
 from app.calibration.engine import calibrate_run
 from app.calibration.stimulus import STIMULUS_KIND
+from app.contracts.calibration import ChannelCalibration
 from app.models import Calibration, CalibrationReview, Device, Run, utcnow
 from app.services import Conflict, Invalid, NotFound, audit, devices, verification
 from app.services import runs as runs_service
@@ -31,13 +34,18 @@ NO_FIT_STIMULI = ("azimuth", "static")
 REVIEW_LOCK_KEY = 0x57494D55  # "WIMU"
 
 
-def _store(session: Session, run: Run, method: str, threshold: float | None,
-           user: str) -> list[Calibration]:
+def _analyse(session: Session, run: Run, method: str,
+             threshold: float | None) -> list[ChannelCalibration]:
+    """The engine's results for the stored run; reads only."""
     run_data = runs_service.load_run_data(session, run.id)
     try:
-        results = calibrate_run(run_data, method=method, threshold=threshold)
+        return calibrate_run(run_data, method=method, threshold=threshold)
     except ValueError as exc:
         raise Invalid(f"run {run.id} cannot be analysed: {exc}") from None
+
+
+def _store(session: Session, run: Run, results: list[ChannelCalibration], method: str,
+           threshold: float | None, user: str) -> list[Calibration]:
     latest = dict(session.execute(
         select(Calibration.channel, func.max(Calibration.version))
         .where(Calibration.run_id == run.id).group_by(Calibration.channel)).all())
@@ -68,22 +76,38 @@ def _in_force(session: Session, run: Run) -> list[Calibration]:
         return []
 
 
-def analyse_finished_run(session: Session, run: Run) -> list[Calibration]:
-    """Version 1 of each channel for a run that just completed (called by finish_run).
+@dataclass(frozen=True)
+class FirstAnalysis:
+    """What the engine made of a run that just completed, before anything is stored: its
+    results, or why there are none (the run's reason then)."""
+    results: list[ChannelCalibration]
+    failure: str | None = None
+
+
+def analyse_finished_run(session: Session, run: Run) -> FirstAnalysis:
+    """The engine's results for a run that just completed (called by finish_run); reads only,
+    so the caller can run it before its transaction writes anything (see finish_run).
 
     A run the engine cannot analyse still completed: the reason says why it has no
     calibrations, and its raw steps stay for QA to re-analyse.
     """
     if run.profile_snapshot["stimulus"] in NO_FIT_STIMULI:
-        return []
+        return FirstAnalysis([])
     try:
-        stored = _store(session, run, "robust", None, "server")
+        results = _analyse(session, run, "robust", None)
     except Invalid as exc:
-        run.reason = f"analysis failed: {exc.message}"
+        return FirstAnalysis([], f"analysis failed: {exc.message}")
+    return FirstAnalysis(results, None if results else _why_none(run))
+
+
+def store_first_analysis(session: Session, run: Run,
+                         analysis: FirstAnalysis) -> list[Calibration]:
+    """Version 1 of each channel from `analysis`, or its failure as the run's reason."""
+    if analysis.failure is not None:
+        run.reason = analysis.failure
+    if not analysis.results:
         return []
-    if not stored:
-        run.reason = _why_none(run)
-    return stored
+    return _store(session, run, analysis.results, "robust", None, "server")
 
 
 def _why_none(run: Run) -> str:
@@ -105,7 +129,8 @@ def reanalyse(session: Session, run_id: int, method: str, threshold: float | Non
     if run.profile_snapshot["stimulus"] in NO_FIT_STIMULI:
         raise Conflict(f"run {run_id} is an {run.profile_snapshot['stimulus']} validation run; "
                        "it has no calibration to fit")
-    stored = _store(session, run, method, threshold, user)
+    stored = _store(session, run, _analyse(session, run, method, threshold), method,
+                    threshold, user)
     if not stored:
         raise Conflict(f"run {run_id}: {_why_none(run)}")
     audit.record(session, user, "reanalyse", f"run:{run_id}",

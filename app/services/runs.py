@@ -203,14 +203,21 @@ def finish_run(session: Session, run_id: int, outcome: str, reason: str | None,
         if _same_outcome(run.status, outcome):
             return run
         raise Conflict(f"run {run_id} already finished as {run.status}; cannot mark it {outcome}")
-    if header is not None:
-        run.header = header
-    run.packets_accepted, run.packets_rejected = _packet_counts(run.header)
-    if outcome == "completed":
-        outcome, reason = _completeness(session, run, reason)
+    # Everything read, and the analysis done, before the first write: on SQLite that write
+    # takes the database's write lock, which every station's step commits then wait for (a
+    # quick run's analysis held it ~0.3-1.5 s and step acks queued behind it).
+    with session.no_autoflush:
+        if header is not None:
+            run.header = header
+        run.packets_accepted, run.packets_rejected = _packet_counts(run.header)
+        analysis = None
+        if outcome == "completed":
+            outcome, reason = _completeness(session, run, reason)
+        if outcome == "completed":
+            analysis = calibrations.analyse_finished_run(session, run)
     run.status, run.reason, run.finished_at = outcome, reason, utcnow()
-    if outcome == "completed":
-        calibrations.analyse_finished_run(session, run)
+    if analysis is not None:
+        calibrations.store_first_analysis(session, run, analysis)
         session.flush()
         unit_calibrations.after_run(session, run)
     return run

@@ -73,8 +73,8 @@ class ServerProcess:
         assert self.process is not None, "start() first"
         if self.process.poll() is not None:
             raise AssertionError(f"the server exited: {_log_tail(self.log)}")
-        try:
-            return httpx.get(self.url + "/openapi.json", timeout=2,
+        try:  # /readyz: migrated and answering (/openapi.json cost ~0.3 CPU-s to render)
+            return httpx.get(self.url + "/readyz", timeout=2,
                              verify=self.verify).status_code == 200
         except httpx.HTTPError:
             return False
@@ -122,6 +122,7 @@ class AgentProcess:
                  station_name: str, extra_args: tuple[str, ...] = ()) -> None:
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.station_name = station_name
         self.log = self.data_dir / "agent.log"
         self.process = subprocess.Popen(
             _wimucal("agent", "--server", server_url, "--turntable", ports["turntable"],

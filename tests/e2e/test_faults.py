@@ -14,6 +14,7 @@ The server killed and restarted mid-run is tests/e2e/test_end_to_end.py's.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import os
 import sqlite3
@@ -72,14 +73,29 @@ POLL_S = 0.05
 MIN_CUTS = QUICK_STEPS // 2
 
 
+@pytest.fixture(scope="module")
+def server(module_database_url, tmp_path_factory):
+    """One `wimucal serve` per database for the module's tests (a server start costs ~2 CPU-s):
+    each test has a station of its own on it (`stack`), and every check reads that station's
+    run only."""
+    process = ServerProcess(module_database_url, tmp_path_factory.mktemp("server")).start()
+    yield process
+    process.kill()
+
+
+_station_numbers = itertools.count(1)
+
+
 @pytest.fixture
 def stack(tmp_path):
-    """Factory: stack(server, name, via=None) -> (token, simulator, agent), the agent dialling
-    `via` (a LinkProxy) or the server itself, and the station online."""
+    """Factory: stack(server, via=None) -> (token, simulator, agent), a new station (its name
+    is agent.station_name), the agent dialling `via` (a LinkProxy) or the server itself, and
+    the station online."""
     started = []
 
-    def make(server: ServerProcess, name: str = "lab-1", *, seed: int = 1,
-             via: LinkProxy | None = None, time_scale: float = TIME_SCALE):
+    def make(server: ServerProcess, *, seed: int = 1, via: LinkProxy | None = None,
+             time_scale: float = TIME_SCALE):
+        name = f"lab-{next(_station_numbers)}"
         token = create_station(server.database_url, name)
         simulator = SimulatorProcess(tmp_path, seed=seed, time_scale=time_scale)
         started.append(simulator)
@@ -101,8 +117,9 @@ def _wait_online(server: ServerProcess, name: str, agent: AgentProcess) -> None:
                    START_TIMEOUT_S, f"station {name} online ({agent.log})")
 
 
-def _start_run(api, station: str = "lab-1") -> int:
-    created = api.post("/api/v1/runs", json={"station": station, "device_serial": "WIMU-FAULT",
+def _start_run(api, agent: AgentProcess) -> int:
+    created = api.post("/api/v1/runs", json={"station": agent.station_name,
+                                             "device_serial": "WIMU-FAULT",
                                              "profile": "quick", "orientation": "+z"})
     assert created.status_code == 201, created.text
     return created.json()["id"]
@@ -171,7 +188,7 @@ def test_a_websocket_dropped_after_every_step_and_mid_frame_loses_and_duplicates
     try:
         _, simulator, agent = stack(server, via=proxy, time_scale=CUT_TEST_TIME_SCALE)
         with api_client(server, "operator") as api:
-            run_id = _start_run(api)
+            run_id = _start_run(api, agent)
             stored_count = 0
             # Besides the mid-frame cuts, every newly stored step drops the link at once.
             while _finished(api, run_id) is None:
@@ -201,7 +218,7 @@ def test_an_agent_killed_during_an_outage_resends_its_spool_when_restarted(serve
     try:
         token, simulator, agent = stack(server, via=proxy)
         with api_client(server, "operator") as api:
-            run_id = _start_run(api)
+            run_id = _start_run(api, agent)
             _wait_steps_stored(api, run_id, 1)
             proxy.down = True
             proxy.cut()
@@ -214,7 +231,7 @@ def test_an_agent_killed_during_an_outage_resends_its_spool_when_restarted(serve
             agent.process.wait(10)
             assert agent.spool_files() == held
             restarted = AgentProcess(proxy.url, token, simulator.ports, agent.data_dir,
-                                     "lab-1")
+                                     agent.station_name)
             try:
                 proxy.down = False
                 run = _wait_finished(api, run_id, restarted)
@@ -231,14 +248,15 @@ def test_an_agent_killed_mid_capture_stops_the_table_and_ends_the_run_when_resta
         server, stack):
     token, simulator, agent = stack(server)
     with api_client(server, "operator") as api:
-        run_id = _start_run(api)
+        run_id = _start_run(api, agent)
         _wait_steps_stored(api, run_id, 1)
         agent.process.kill()  # the lab PC crashes mid-capture; the table runs on
         agent.process.wait(10)
         assert _capture_ended(agent, run_id) is None
         wait_until(lambda: send_control(simulator.ports["control"], "status")["table_rate_dps"],
                    30, "the table to turn on without its agent")
-        restarted = AgentProcess(server.url, token, simulator.ports, agent.data_dir, "lab-1")
+        restarted = AgentProcess(server.url, token, simulator.ports, agent.data_dir,
+                                 agent.station_name)
         try:
             run = _wait_finished(api, run_id, restarted)
             run = _assert_all_landed(api, run_id, restarted)
@@ -246,8 +264,8 @@ def test_an_agent_killed_mid_capture_stops_the_table_and_ends_the_run_when_resta
             # Restarted once more: the run is reported, so nothing is sent about it again.
             restarted.stop()
             restarted = AgentProcess(server.url, token, simulator.ports, agent.data_dir,
-                                     "lab-1")
-            _wait_online(server, "lab-1", restarted)  # recovery runs before the link
+                                     agent.station_name)
+            _wait_online(server, agent.station_name, restarted)  # recovery runs before the link
             assert restarted.spool_files() == []
             assert restarted.log.read_text(errors="replace").count(
                 f"run {run_id} was left unreported") == 1
@@ -270,7 +288,7 @@ def test_a_device_fault_mid_run_ends_the_run_with_its_reason_and_stops_the_table
         server, stack, fault, status, reason_has):
     _, simulator, agent = stack(server)
     with api_client(server, "operator") as api:
-        run_id = _start_run(api)
+        run_id = _start_run(api, agent)
         _wait_steps_stored(api, run_id, 1)
         _control(simulator, fault)
         run = _wait_finished(api, run_id, agent)
@@ -309,7 +327,7 @@ def _steps_table_locked(database_url: str):
 def test_a_locked_database_delays_acks_and_everything_lands_when_it_is_released(server, stack):
     _, simulator, agent = stack(server)
     with api_client(server, "operator") as api:
-        run_id = _start_run(api)
+        run_id = _start_run(api, agent)
         _wait_steps_stored(api, run_id, 1)
         with _steps_table_locked(server.database_url):
             # The capture goes on; no step is acked while the lock holds, so they pile up.
@@ -356,7 +374,7 @@ def test_a_full_disk_refuses_acks_and_everything_lands_once_there_is_room(small_
     try:
         _, simulator, agent = stack(server)
         with api_client(server, "operator") as api:
-            run_id = _start_run(api)
+            run_id = _start_run(api, agent)
             _wait_steps_stored(api, run_id, 1)
             filler = small_disk / "filler"
             _fill_disk(filler)

@@ -103,7 +103,7 @@ class Server:
         if self.process.poll() is not None:
             raise AssertionError(f"the server exited: {self.log.read_text()[-3000:]}")
         try:
-            return httpx.get(self.url + "/login", timeout=2).status_code == 200
+            return httpx.get(self.url + "/readyz", timeout=2).status_code == 200
         except httpx.HTTPError:
             return False
 
