@@ -10,6 +10,7 @@ from collections.abc import Awaitable, Callable
 from contextlib import asynccontextmanager
 from typing import TypeVar
 
+import anyio.to_thread
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
@@ -22,7 +23,7 @@ from app.pages.shared_renders import SharedRenders
 from app.routes import agent_ws, api_errors, auth, health, metrics, pages
 from app.routes.api import api_router
 from app.security_headers import SecurityHeaders
-from app.services import ServiceError, profiles, stations
+from app.services import ServiceError, engine_pool, profiles, stations
 from app.services.metrics import ServerMetrics
 from app.services.station_hub import StationHub
 from app.settings import Settings
@@ -81,9 +82,11 @@ def create_app(settings: Settings | None = None, *, replicate: bool = False) -> 
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        engine_pool.start(settings.engine_workers)
         await app.state.hub.start()  # on PostgreSQL: joins the other replicas
         yield
         await app.state.hub.stop()
+        await anyio.to_thread.run_sync(engine_pool.stop)
         engine.dispose()
 
     app = FastAPI(title="wimucal", version="1", openapi_tags=OPENAPI_TAGS, lifespan=lifespan,

@@ -51,6 +51,10 @@ class Settings(BaseSettings):
                                 "chromium package) that prints calibration certificates to "
                                 "PDF (app/pages/pdf.py); without it certificates are HTML "
                                 "only.")
+    engine_workers: int = Field(1, ge=0, description="Processes that run the calibration "
+                                "engine (each run's analysis at its end, and re-analyses), so "
+                                "it never holds up step acks or pages; 0 runs it in the "
+                                "request's own thread.")
     metrics_token: str | None = Field(None, description="Bearer token a Prometheus scraper "
                                       "sends to GET /metrics; unset: admins only.")
     session_cookie_secure: bool | None = Field(None, description="Send the session cookie "

@@ -14,11 +14,10 @@ from dataclasses import dataclass
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
-from app.calibration.engine import calibrate_run
 from app.calibration.stimulus import STIMULUS_KIND
 from app.contracts.calibration import ChannelCalibration
 from app.models import Calibration, CalibrationReview, Device, Run, utcnow
-from app.services import Conflict, Invalid, NotFound, audit, devices, verification
+from app.services import Conflict, Invalid, NotFound, audit, devices, engine_pool, verification
 from app.services import runs as runs_service
 from app.services.limits import current_version
 
@@ -39,7 +38,7 @@ def _analyse(session: Session, run: Run, method: str,
     """The engine's results for the stored run; reads only."""
     run_data = runs_service.load_run_data(session, run.id)
     try:
-        return calibrate_run(run_data, method=method, threshold=threshold)
+        return engine_pool.calibrate(run_data, method=method, threshold=threshold)
     except ValueError as exc:
         raise Invalid(f"run {run.id} cannot be analysed: {exc}") from None
 

@@ -1,0 +1,73 @@
+"""Where the calibration engine runs for a server: in worker processes, never holding the
+server's GIL. A quick run's analysis is ~0.3 s of numpy and Python at every run's end; in the
+server's own threads it was a fifth of the process's samples under `bench load` (py-spy), and
+step acks and page renders waited for the GIL behind it.
+
+A server starts the pool in its lifespan (app/main.py, Settings.engine_workers) and stops it
+with it; a worker process is spawned at the first analysis, not at start-up. Without a pool
+(the CLI, scripts, tests calling the services, engine_workers = 0) the engine runs in the
+caller's thread, as it does when a worker process died: that analysis is not lost, and the
+next one gets a new pool.
+"""
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import threading
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+from app.calibration.engine import calibrate_run
+from app.contracts.calibration import ChannelCalibration
+from app.contracts.rundir import RunData
+
+log = logging.getLogger(__name__)
+
+_workers = 0
+_pool: ProcessPoolExecutor | None = None
+_lock = threading.Lock()  # two runs ending at once start one pool
+
+
+def start(workers: int) -> None:
+    """Run the engine in `workers` processes from now on (0: in the caller's thread)."""
+    global _workers
+    stop()
+    with _lock:
+        _workers = workers
+
+
+def stop() -> None:
+    """Back to the caller's thread; waits for the analyses under way."""
+    global _workers, _pool
+    with _lock:
+        pool, _pool, _workers = _pool, None, 0
+    if pool is not None:
+        pool.shutdown(wait=True)
+
+
+def _running_pool() -> ProcessPoolExecutor | None:
+    global _pool
+    with _lock:
+        if _workers and _pool is None:
+            # spawn, not fork: the server has threads (a fork copies the locks they hold).
+            _pool = ProcessPoolExecutor(_workers,
+                                        mp_context=multiprocessing.get_context("spawn"))
+        return _pool
+
+
+def calibrate(run: RunData, *, method: str, threshold: float | None) -> list[ChannelCalibration]:
+    """calibrate_run(run, method=..., threshold=...), in a worker process when there is a pool;
+    raises what calibrate_run raises."""
+    global _pool
+    pool = _running_pool()
+    if pool is None:
+        return calibrate_run(run, method=method, threshold=threshold)
+    try:
+        return pool.submit(calibrate_run, run, method=method, threshold=threshold).result()
+    except BrokenProcessPool:
+        log.exception("the engine's worker process died; analysing in this thread, and the "
+                      "next analysis starts a new worker")
+        with _lock:
+            if _pool is pool:
+                _pool = None
+        return calibrate_run(run, method=method, threshold=threshold)
