@@ -1,11 +1,13 @@
 """Plotly figures for the pages, built on the server and drawn by the vendored plotly.js.
 
-Each builder returns a `go.Figure`; `figure_json` makes it safe to embed in a page. Colours
-match static/css/wimucal.css, and pass/marginal/fail markers differ in shape as well as colour.
+Each builder returns a `go.Figure`, except the live charts' (below), and `figure_json` makes
+either safe to embed in a page. Colours match static/css/wimucal.css, and pass/marginal/fail
+markers differ in shape as well as colour.
 """
 from __future__ import annotations
 
 import plotly.graph_objects as go
+import plotly.io as pio
 from markupsafe import Markup
 
 from app.contracts.calibration import ChannelCalibration, StepResult
@@ -31,12 +33,13 @@ def _layout(x_title: str, y_title: str, **extra) -> dict:
         **extra)
 
 
-def figure_json(figure: go.Figure) -> Markup:
-    """The figure as JSON for a <script type="application/json"> block.
+def figure_json(figure: go.Figure | dict) -> Markup:
+    """The figure (a go.Figure, or a plain figure dict) as JSON for a <script
+    type="application/json"> block.
 
     '<', '>' and '&' are escaped so no value (a comment, a serial) can close the script.
     """
-    text = figure.to_json()
+    text = pio.to_json(figure, validate=False)
     return Markup(text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026"))
 
 
@@ -101,43 +104,52 @@ def trend(points: list[dict], y_title: str, limit) -> go.Figure:
 
 
 
-def live_rate(t_s: list[float], rate_dps: list[float]) -> go.Figure:
+# The live charts are built for every live-page load and every live stream event, so they are
+# plain figure dicts: a go.Figure validates each value, ~50 ms for a live page's two sample
+# charts, where the dicts take ~4 ms. The JSON is a go.Figure's, its default template too.
+_TEMPLATE = pio.templates[pio.templates.default].to_plotly_json()
+
+
+def _plain_figure(layout: dict, traces: list[dict]) -> dict:
+    return {"data": [{"type": "scatter", **trace} for trace in traces],
+            "layout": {**layout, "template": _TEMPLATE}}
+
+
+def live_rate(t_s: list[float], rate_dps: list[float]) -> dict:
     """The table rate the controller reported with each stored sample, against sample time:
     the staircase as it was run, on the sensor chart's time axis. The live stream extends it
     with each step; a page opened late draws the steps stored before it."""
-    figure = go.Figure(layout=_layout("sample time (s)", "table rate (deg/s)", showlegend=False))
-    figure.add_scatter(x=t_s, y=rate_dps, mode="lines", name="reported by the controller",
-                       line=dict(color=ACCENT, width=3))
-    return figure
+    return _plain_figure(
+        _layout("sample time (s)", "table rate (deg/s)", showlegend=False),
+        [dict(x=t_s, y=rate_dps, mode="lines", name="reported by the controller",
+              line=dict(color=ACCENT, width=3))])
 
 
 TRACE_COLOURS = (ACCENT, "#8a3ffc", "#0a6b2d")
 
 
-def live_sensor(channels: list[str], t_s: list[float], codes: dict[int, list[int]]) -> go.Figure:
+def live_sensor(channels: list[str], t_s: list[float], codes: dict[int, list[int]]) -> dict:
     """Raw codes of the watched channels, one trace each, as the steps arrive."""
-    figure = go.Figure(layout=_layout("sample time (s)", "raw code (lsb)"))
-    for i, name in enumerate(channels):
-        figure.add_scatter(x=t_s, y=codes.get(i, []), mode="markers", name=name,
-                           marker=dict(size=4, color=TRACE_COLOURS[i % len(TRACE_COLOURS)]))
-    return figure
+    return _plain_figure(_layout("sample time (s)", "raw code (lsb)"), [
+        dict(x=t_s, y=codes.get(i, []), mode="markers", name=name,
+             marker=dict(size=4, color=TRACE_COLOURS[i % len(TRACE_COLOURS)]))
+        for i, name in enumerate(channels)])
 
 
 def step_means(points: list[tuple[int, float, float | None, float | None]],
-               channel: str) -> go.Figure:
+               channel: str) -> dict:
     """(step index, commanded rate, mean, std) of each completed step: the response taking
     shape. Each marker is labelled with its step, so repeated rates (a zero at the start and
     the end) are told apart."""
-    figure = go.Figure(layout=_layout("commanded table rate (deg/s)",
-                                      f"{channel} step mean (lsb)", showlegend=False))
-    figure.add_scatter(x=[p[1] for p in points], y=[p[2] for p in points],
-                       mode="markers+text", text=[str(p[0]) for p in points],
-                       textposition="top right", textfont=dict(size=13, color=SOFT),
-                       error_y=dict(type="data", array=[p[3] or 0 for p in points],
-                                    color=SOFT, thickness=2),
-                       marker=dict(size=11, color=ACCENT, line=dict(color=INK, width=1)),
-                       name="step mean ± std")
-    return figure
+    return _plain_figure(
+        _layout("commanded table rate (deg/s)", f"{channel} step mean (lsb)", showlegend=False),
+        [dict(x=[p[1] for p in points], y=[p[2] for p in points], mode="markers+text",
+              text=[str(p[0]) for p in points], textposition="top right",
+              textfont=dict(size=13, color=SOFT),
+              error_y=dict(type="data", array=[p[3] or 0 for p in points], color=SOFT,
+                           thickness=2),
+              marker=dict(size=11, color=ACCENT, line=dict(color=INK, width=1)),
+              name="step mean ± std")])
 
 
 def _split_steps(record: ChannelCalibration) -> tuple[list[StepResult], list[StepResult]]:
