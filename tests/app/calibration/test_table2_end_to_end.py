@@ -45,6 +45,11 @@ TABLE_III_DATASHEET_DEG = [(89, 174, 7), (689, 1581, 1894), (154, 259, -196), (-
 # survive that; at x5 the same stall of the agent loses half as much simulated time.
 TIME_SCALE = 5.0
 SAMPLE_RATE_HZ = 200.0
+# The capture's watchdogs (wall seconds): the simulator shares this process's GIL with the
+# capture, and the suite's other workers share the cores. The lab default of 1.5 s fired in a
+# clean-clone run with four workers ("turntable controller silent"); silence itself is tested
+# in tests/agent/test_capture.py.
+DEVICE_TIMEOUT_S = 10.0
 GLITCH_P = 0.002
 PARALLEL_UNITS = 2
 
@@ -63,7 +68,9 @@ def capture(station: SimulatedStation, profile: str, run_dir):
     base_station = TinyOsBaseStation(station.base_station_path)
     try:
         result = Capture(turntable, base_station, CaptureRequest(profile, station.truth.serial),
-                         run_dir, sample_rate_hz=SAMPLE_RATE_HZ).run()
+                         run_dir, sample_rate_hz=SAMPLE_RATE_HZ,
+                         status_timeout_s=DEVICE_TIMEOUT_S,
+                         sample_timeout_s=DEVICE_TIMEOUT_S).run()
     finally:
         base_station.close()
         turntable.close()
