@@ -7,13 +7,15 @@ A server starts the pool in its lifespan (app/main.py, Settings.engine_workers) 
 with it; a worker process is spawned at the first analysis, not at start-up. Without a pool
 (the CLI, scripts, tests calling the services, engine_workers = 0) the engine runs in the
 caller's thread, as it does when a worker process died: that analysis is not lost, and the
-next one gets a new pool.
+next one gets a new pool. A worker exits by itself once its server is gone (SIGKILLed, say).
 """
 from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -26,6 +28,18 @@ log = logging.getLogger(__name__)
 _workers = 0
 _pool: ProcessPoolExecutor | None = None
 _lock = threading.Lock()  # two runs ending at once start one pool
+# How often a worker checks that the server that started it is still there.
+PARENT_POLL_S = 1.0
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """In each worker: exit once the server is gone. A server that is SIGKILLed (or crashes)
+    never shuts its pool down, and its worker would wait for work for ever."""
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(0)
+    threading.Thread(target=watch, name="exit-with-server", daemon=True).start()
 
 
 def start(workers: int) -> None:
@@ -51,7 +65,9 @@ def _running_pool() -> ProcessPoolExecutor | None:
         if _workers and _pool is None:
             # spawn, not fork: the server has threads (a fork copies the locks they hold).
             _pool = ProcessPoolExecutor(_workers,
-                                        mp_context=multiprocessing.get_context("spawn"))
+                                        mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_exit_with_parent,
+                                        initargs=(os.getpid(),))
         return _pool
 
 
