@@ -105,8 +105,8 @@ def trend(points: list[dict], y_title: str, limit) -> go.Figure:
 
 
 # The live charts are built for every live-page load and every live stream event, so they are
-# plain figure dicts: a go.Figure validates each value, ~50 ms for a live page's two sample
-# charts, where the dicts take ~4 ms. The JSON is a go.Figure's, its default template too.
+# plain figure dicts: a go.Figure validates each value, 40 ms for a live page's two sample
+# charts of 720 points, where the dicts take 4 ms. The JSON is a go.Figure's, template too.
 _TEMPLATE = pio.templates[pio.templates.default].to_plotly_json()
 
 

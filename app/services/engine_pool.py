@@ -1,7 +1,7 @@
 """Where the calibration engine runs for a server: in worker processes, never holding the
-server's GIL. A quick run's analysis is ~0.3 s of numpy and Python at every run's end; in the
-server's own threads it was a fifth of the process's samples under `bench load` (py-spy), and
-step acks and page renders waited for the GIL behind it.
+server's GIL. Every run's end is an analysis of numpy and Python (a process's first also
+imports scipy, ~1.2 CPU-s); in the server's own threads that was 22 % of the process's samples
+under `bench load` (py-spy), and step acks and page renders waited for the GIL behind it.
 
 A server starts the pool in its lifespan (app/main.py, Settings.engine_workers) and stops it
 with it; a worker process is spawned at the first analysis, not at start-up. Without a pool

@@ -205,8 +205,9 @@ def finish_run(session: Session, run_id: int, outcome: str, reason: str | None,
         raise Conflict(f"run {run_id} already finished as {run.status}; cannot mark it {outcome}")
     # Everything read, and the analysis done, before this call's first write: on SQLite that
     # write takes the database's write lock, which every station's step commits then wait for
-    # (a quick run's analysis held it ~0.3-1.5 s and step acks queued behind it). What the
-    # caller has pending (an import's steps) is written first: the analysis reads it.
+    # (a server's first analysis, scipy's import included, held it 1.5 s on a loaded machine,
+    # and step acks queued behind it). What the caller has pending (an import's steps) is
+    # written first: the analysis reads it.
     session.flush()
     with session.no_autoflush:
         if header is not None:
